@@ -1,0 +1,28 @@
+# Chimney (paper Sec. V-B): jump from the ground onto two walls and climb dz (default 1 m) using
+# hands and feet pushing against the walls. Only the base position is prescribed at the end.
+robot: talos
+environment: chimney
+goal:
+  base_displacement: [0.0, 0.0, 1.0]
+  constrain_full_posture: false
+leading_phases:
+  - {end_effectors: [left_foot, right_foot], duration: 0.5, surfaces: {left_foot: ground, right_foot: ground}}
+  - {end_effectors: [], duration: 0.2}
+  - end_effectors: [left_foot, right_foot, left_hand, right_hand]
+    duration: 0.2
+    surfaces: {left_foot: left_wall, right_foot: right_wall, left_hand: left_wall, right_hand: right_wall}
+trailing_phases:
+  - end_effectors: [left_foot, right_foot, left_hand, right_hand]
+    duration: 0.2
+search:
+  population_size: 8
+  elites: 4
+  max_iterations: 5
+  free_phases: 8
+  initial_log_duration: -1.1   # 0.3 s
+  log_duration_bounds: [-1.6, -0.69]   # 0.2 .. 0.5 s
+  initial_sigma: 1.0
+  min_prob: 0.05
+  allowed_codes: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14]
+trajopt:
+  max_solver_iterations: 60

@@ -1,0 +1,12 @@
+# Progress of one planning run, published once per CEM iteration.
+string plan_id
+uint32 iteration
+# Candidate schedules evaluated so far.
+uint32 evaluated
+# Constraint violations of the best candidate so far (-1 = none evaluated yet).
+int32 best_violations
+float64 best_fitness
+bool feasible_found
+# Seconds since the run started.
+float64 elapsed
+ContactPhase[] best_contact_sequence

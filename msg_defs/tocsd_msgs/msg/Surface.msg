@@ -1,0 +1,16 @@
+# A rectangular, planar contact surface in the world frame.
+string name
+# Centre of the rectangle [m].
+geometry_msgs/Point origin
+# Outward unit normal of the surface.
+geometry_msgs/Vector3 normal
+# In-plane unit direction of the first half-length; the second in-plane
+# direction is normal x axis_u.
+geometry_msgs/Vector3 axis_u
+# Half extents along axis_u and along normal x axis_u [m].
+float64 half_length_u
+float64 half_length_v
+# Coulomb friction coefficient.
+float64 friction
+# End effectors allowed to touch this surface; empty means all of them.
+string[] allowed_end_effectors

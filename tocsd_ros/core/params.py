@@ -1,0 +1,193 @@
+"""Parameters as dataclasses, loaded from ``config/scenarios/<name>.yaml`` and overridable per request.
+
+A scenario bundles an environment preset, a task goal, the fixed phases that frame the searched
+ones, the CEM-MD hyperparameters (paper Table I as corrected in the method notes) and the TO settings.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+from .errors import ErrorCode, PlanningError
+from .robot import config_dir
+
+PARAMETERIZATIONS = ("tangent", "quaternion")
+VARIANCE_UPDATES = ("paper", "elite_std")
+MAX_POPULATION = 512
+MAX_FREE_PHASES = 40
+MAX_SOLVER_ITERATIONS = 10_000
+
+
+@dataclass(frozen=True)
+class TaskGoal:
+    """Base displacement in the world frame from the start pose; full posture = final joints/orientation
+    equal to the initial ones (else only the base position is prescribed). Zero final velocity always."""
+    base_displacement: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    constrain_full_posture: bool = False
+
+
+@dataclass(frozen=True)
+class SearchSettings:
+    population_size: int = 8
+    elites: int = 4
+    max_iterations: int = 5
+    free_phases: int = 10
+    initial_log_duration: float = -0.625
+    log_duration_bounds: tuple[float, float] = (-1.6, -0.35)
+    initial_sigma: float = 1.0
+    min_prob: float = 0.05
+    sigma_min: float = 1e-3
+    variance_update: str = "paper"
+    allowed_codes: tuple[int, ...] = tuple(range(15))
+    violation_penalty: float = -10.0
+    # A failed solve (crash, timeout, exception) scores the worst fitness seen minus this.
+    failure_penalty: float = 10.0
+    seed: int | None = None
+    time_limit: float = 0.0  # seconds; 0 = none
+    workers: int = 0  # 0 = one per CPU core
+    executor: str = "process"  # "process", "serial" or "dask"
+    scheduler_address: str = ""  # dask scheduler; "" = a LocalCluster on 127.0.0.1
+    candidate_timeout_s: float = 600.0
+    polish: bool = True
+
+
+@dataclass(frozen=True)
+class TrajOptSettings:
+    parameterization: str = "tangent"
+    max_solver_iterations: int = 50
+    polish_iterations: int = 200
+    nodes_per_free_phase: int = 5
+    fixed_phase_dt: float = 0.1  # nominal step of the scenario's fixed phases
+    violation_tolerance: float = 1e-5
+    # Regularisation (dimensionless; forces in body weights, see transcription): small, keeps the
+    # NLP well posed where the constraints leave freedom, never needed for feasibility.
+    weight_acceleration: float = 1e-3
+    weight_force: float = 1e-2
+    weight_posture: float = 1e-2
+    weight_base_velocity: float = 1e-3
+    linear_solver: str = "mumps"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    robot: str
+    environment: str
+    goal: TaskGoal
+    leading_phases: tuple[dict, ...]
+    trailing_phases: tuple[dict, ...]
+    search: SearchSettings
+    trajopt: TrajOptSettings
+
+
+def known_scenarios() -> list[str]:
+    return sorted(p.stem for p in (config_dir() / "scenarios").glob("*.yaml"))
+
+
+def _replace_checked(obj: Any, updates: Mapping[str, Any], where: str) -> Any:
+    """``dataclasses.replace`` that names unknown keys and coerces tuples from YAML lists."""
+    names = {f.name: f for f in dataclasses.fields(obj)}
+    unknown = sorted(set(updates) - set(names))
+    if unknown:
+        raise PlanningError(ErrorCode.INVALID_REQUEST,
+                            f"{where}: unknown keys {unknown}; allowed: {sorted(names)}")
+    coerced = {k: tuple(v) if isinstance(v, list) else v for k, v in updates.items()}
+    return dataclasses.replace(obj, **coerced)
+
+
+def _finite(value: Any, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"{what} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def validate_search(s: SearchSettings) -> None:
+    def bad(msg: str) -> PlanningError:
+        return PlanningError(ErrorCode.INVALID_REQUEST, msg)
+
+    if not 1 <= s.population_size <= MAX_POPULATION:
+        raise bad(f"population_size = {s.population_size}; allowed 1..{MAX_POPULATION}")
+    if not 1 <= s.elites <= s.population_size:
+        raise bad(f"elites = {s.elites}; allowed 1..population_size ({s.population_size})")
+    if not 1 <= s.max_iterations <= 1000:
+        raise bad(f"max_iterations = {s.max_iterations}; allowed 1..1000")
+    if not 0 <= s.free_phases <= MAX_FREE_PHASES:
+        raise bad(f"free_phases = {s.free_phases}; allowed 0..{MAX_FREE_PHASES}")
+    lo, hi = (_finite(b, "log_duration_bounds") for b in s.log_duration_bounds)
+    if not lo < hi:
+        raise bad(f"log_duration_bounds = {list(s.log_duration_bounds)}; the lower bound must be below the upper")
+    _finite(s.initial_log_duration, "initial_log_duration")
+    if _finite(s.initial_sigma, "initial_sigma") <= 0 or _finite(s.sigma_min, "sigma_min") <= 0:
+        raise bad("initial_sigma and sigma_min must be > 0")
+    if not 0 <= _finite(s.min_prob, "min_prob") < 1:
+        raise bad(f"min_prob = {s.min_prob}; allowed [0, 1)")
+    if s.variance_update not in VARIANCE_UPDATES:
+        raise bad(f"variance_update = {s.variance_update!r}; allowed {list(VARIANCE_UPDATES)}")
+    if not s.allowed_codes:
+        raise bad("allowed_codes is empty; give at least one contact code")
+    if _finite(s.time_limit, "time_limit") < 0:
+        raise bad(f"time_limit = {s.time_limit}; it must be >= 0 s (0 = no limit)")
+    if s.workers < 0 or s.workers > 256:
+        raise bad(f"workers = {s.workers}; allowed 0 (= one per core)..256")
+    if s.executor not in ("process", "serial", "dask"):
+        raise bad(f"executor = {s.executor!r}; allowed ['process', 'serial', 'dask']")
+    if _finite(s.candidate_timeout_s, "candidate_timeout_s") <= 0:
+        raise bad("candidate_timeout_s must be > 0")
+
+
+def validate_trajopt(t: TrajOptSettings) -> None:
+    if t.parameterization not in PARAMETERIZATIONS:
+        raise PlanningError(ErrorCode.INVALID_REQUEST,
+                            f"parameterization = {t.parameterization!r}; allowed {list(PARAMETERIZATIONS)}")
+    if not 1 <= t.max_solver_iterations <= MAX_SOLVER_ITERATIONS:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"max_solver_iterations = {t.max_solver_iterations}; "
+                            f"allowed 1..{MAX_SOLVER_ITERATIONS}")
+    if not 1 <= t.nodes_per_free_phase <= 50:
+        raise PlanningError(ErrorCode.INVALID_REQUEST,
+                            f"nodes_per_free_phase = {t.nodes_per_free_phase}; allowed 1..50")
+    if _finite(t.fixed_phase_dt, "fixed_phase_dt") <= 0:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, "fixed_phase_dt must be > 0")
+
+
+def validate_goal(goal: TaskGoal, max_distance: float = 20.0) -> None:
+    disp = np.array([_finite(x, "goal base_displacement") for x in goal.base_displacement])
+    if np.linalg.norm(disp) > max_distance:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"goal base_displacement {disp.tolist()} is "
+                            f"{np.linalg.norm(disp):.3g} m long; at most {max_distance} m is allowed")
+
+
+def load_scenario(name: str, overrides: Mapping[str, Mapping[str, Any]] | None = None) -> Scenario:
+    """Load a scenario; ``overrides`` maps section ("goal", "search", "trajopt") to key/value updates."""
+    path = config_dir() / "scenarios" / f"{name}.yaml"
+    if not name or not path.is_file():
+        raise PlanningError(ErrorCode.UNKNOWN_ENVIRONMENT,
+                            f"unknown scenario {name!r}; known scenarios: {known_scenarios()}")
+    spec = yaml.safe_load(path.read_text())
+    overrides = dict(overrides or {})
+    unknown = sorted(set(overrides) - {"goal", "search", "trajopt"})
+    if unknown:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"unknown override sections {unknown}")
+    goal = _replace_checked(TaskGoal(), {**spec.get("goal", {}), **overrides.get("goal", {})}, "goal")
+    search = _replace_checked(SearchSettings(), {**spec.get("search", {}), **overrides.get("search", {})},
+                              "search")
+    trajopt = _replace_checked(TrajOptSettings(), {**spec.get("trajopt", {}), **overrides.get("trajopt", {})},
+                               "trajopt")
+    validate_goal(goal)
+    validate_search(search)
+    validate_trajopt(trajopt)
+    return Scenario(name=name, robot=spec.get("robot", "talos"), environment=spec.get("environment", name),
+                    goal=goal, leading_phases=tuple(spec.get("leading_phases", ())),
+                    trailing_phases=tuple(spec.get("trailing_phases", ())), search=search, trajopt=trajopt)
+
+
+def scenario_to_dict(s: Scenario) -> dict:
+    return {"name": s.name, "robot": s.robot, "environment": s.environment,
+            "goal": dataclasses.asdict(s.goal), "leading_phases": list(s.leading_phases),
+            "trailing_phases": list(s.trailing_phases), "search": dataclasses.asdict(s.search),
+            "trajopt": dataclasses.asdict(s.trajopt)}
+

@@ -1,0 +1,84 @@
+"""In-memory result types shared by the TO, the planner, recording, figures and the ROS layer."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .schedule import ContactSchedule
+
+
+@dataclass
+class Trajectory:
+    """A whole-body trajectory on the TO's nodes (Pinocchio conventions).
+
+    ``q`` (K+1, nq) with the base as position + quaternion xyzw; ``v`` (K+1, nv) with the base as its
+    body twist; ``a``, ``forces`` (world frame, newtons, one 3D force per end-effector) and ``tau``
+    (joint efforts from the TO's inverse dynamics) live on the K intervals.
+    ``contact[k, i]`` says whether end-effector i is in contact at node k, on surface ``surface[k, i]``
+    (an index into ``surface_names``, -1 when free).
+    """
+    times: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    forces: np.ndarray
+    tau: np.ndarray
+    contact: np.ndarray
+    surface: np.ndarray
+    joint_names: list[str]
+    end_effectors: list[str]
+    surface_names: list[str]
+    schedule: ContactSchedule
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1])
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return {"times": self.times, "q": self.q, "v": self.v, "a": self.a, "forces": self.forces,
+                "tau": self.tau, "contact": self.contact, "surface": self.surface}
+
+
+@dataclass
+class PhysicsCheck:
+    """Independent re-check of a trajectory with Pinocchio (not CasADi)."""
+    max_base_wrench_residual: float  # N / Nm: floating-base rows of M a + h - J^T f
+    worst_effort_ratio: float  # max |tau_j| / effort limit
+    worst_friction_violation: float  # N: max(|f_t| - mu f_n, -f_n) over contacts in the exact cone
+    max_contact_drift: float  # m: motion of a contact point during a stance
+    max_penetration: float  # m: depth below any surface an end-effector is guarded against
+    max_integration_residual: float  # norm of q_{k+1} (-) integrate(q_k, v_{k+1} dt)
+
+    def as_dict(self) -> dict[str, float]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class SolveStats:
+    status: str
+    iterations: int
+    build_time_s: float
+    setup_time_s: float
+    solve_time_s: float
+    function_eval_time_s: float
+    variables: int
+    constraints: int
+    nodes: int
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass
+class TrajOptResult:
+    violations: int
+    fitness: float
+    violated_groups: dict[str, int]
+    stats: SolveStats
+    trajectory: Trajectory
+    warm_start: dict[str, np.ndarray] = field(repr=False, default_factory=dict)
+
+    @property
+    def feasible(self) -> bool:
+        return self.violations == 0

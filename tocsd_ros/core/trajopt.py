@@ -1,0 +1,372 @@
+"""Solve one contact schedule: set a cached, built-once NLP up for a candidate, run Ipopt, judge it.
+
+``solve_schedule`` is what a worker runs. Per process, one solver is built per ``ProblemShape`` (robot,
+parameterisation, intervals per phase, number of surfaces) and reused for every candidate of that
+shape: the candidate only changes parameters (phase steps, contact-slot geometry, goal), bounds
+(which constraints and forces are active) and the initial guess.
+
+Surface choice (stated, not searched): a phase may pin the surface per end-effector (fixed phases of
+a scenario); otherwise an end-effector that stays in contact keeps its surface, and a new contact goes
+to the allowed surface nearest to the end-effector's *reference point* at the phase start. The
+reference point starts at the end-effector's initial position, follows the base's reference motion
+(straight line from start to goal), and is re-anchored onto each assigned surface. Guards (no
+penetration) are active against every allowed surface whose patch covers the reference point.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+
+from . import lie
+from .environment import Environment
+from .errors import ErrorCode, PlanningError
+from .params import TaskGoal, TrajOptSettings
+from .result import SolveStats, Trajectory, TrajOptResult
+from .robot import RobotModel, load_robot
+from .schedule import ContactSchedule
+from .transcription import N_SLOT, Layout, ProblemShape, base_variable_size, build_nlp
+
+GUARD_MARGIN = 0.05  # m: a guard covers its patch plus this margin
+INF = np.inf
+
+
+@dataclass
+class BuiltProblem:
+    shape: ProblemShape
+    layout: Layout
+    solver: ca.Function
+    limit: "IterationLimit"
+    build_time_s: float
+
+
+class IterationLimit(ca.Callback):
+    """Ipopt's max_iter is fixed when a solver is built; this callback stops at a per-solve budget."""
+
+    def __init__(self, n_x: int, n_g: int, n_p: int) -> None:
+        ca.Callback.__init__(self)
+        self.n_x, self.n_g, self.n_p = n_x, n_g, n_p
+        self.budget = 0
+        self.count = 0
+        self.construct("iteration_limit", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "ret"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        n = {"x": self.n_x, "lam_x": self.n_x, "g": self.n_g, "lam_g": self.n_g, "p": self.n_p,
+             "lam_p": self.n_p, "f": 1}[ca.nlpsol_out(i)]
+        return ca.Sparsity.dense(n, 1)
+
+    def eval(self, arg: list) -> list:
+        self.count += 1
+        # Ipopt calls back once at iteration 0, so `count - 1` iterations have been taken.
+        return [1 if self.count - 1 >= self.budget else 0]
+
+
+_CACHE: dict[ProblemShape, BuiltProblem] = {}
+HARD_MAX_ITER = 3000
+
+
+def get_problem(robot: RobotModel, shape: ProblemShape, settings: TrajOptSettings) -> BuiltProblem:
+    """The built solver for this shape, built on first use in this process."""
+    cached = _CACHE.get(shape)
+    if cached is not None:
+        return cached
+    start = time.perf_counter()
+    nlp, layout = build_nlp(robot, shape)
+    limit = IterationLimit(layout.n_x, layout.n_g, layout.n_p)
+    options = {
+        "print_time": False,
+        "iteration_callback": limit,
+        "ipopt": {
+            "print_level": 0, "sb": "yes", "linear_solver": settings.linear_solver,
+            "hessian_approximation": "exact", "max_iter": HARD_MAX_ITER,
+            "tol": 1e-6, "constr_viol_tol": 1e-7, "mu_strategy": "adaptive",
+        },
+    }
+    solver = ca.nlpsol("trajopt", "ipopt", nlp, options)
+    built = BuiltProblem(shape, layout, solver, limit, time.perf_counter() - start)
+    _CACHE[shape] = built
+    return built
+
+
+def intervals_for(schedule: ContactSchedule, settings: TrajOptSettings) -> tuple[int, ...]:
+    return tuple(max(1, round(p.duration / settings.fixed_phase_dt)) if p.fixed else settings.nodes_per_free_phase
+                 for p in schedule)
+
+
+def shape_for(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
+              settings: TrajOptSettings) -> ProblemShape:
+    return ProblemShape(robot.name, settings.parameterization, intervals_for(schedule, settings),
+                        len(environment.surfaces))
+
+
+def _base_reference(p0: np.ndarray, displacement: np.ndarray, total: float):
+    return lambda t: p0 + displacement * min(max(t / total, 0.0), 1.0)
+
+
+def assign_surfaces(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
+                    ee_initial: np.ndarray, displacement: np.ndarray) -> tuple[np.ndarray, list]:
+    """Surface index per (phase, end-effector) (-1 = free) and the reference-point function per ee."""
+    names = robot.ee_names
+    total = sum(p.duration for p in schedule)
+    base_ref = _base_reference(np.zeros(3), displacement, total)
+    anchors = [(0.0, ee_initial[i].copy()) for i in range(len(names))]
+    assignment = -np.ones((len(schedule), len(names)), dtype=int)
+    reference_log: list[list[tuple[float, np.ndarray]]] = [[a] for a in anchors]
+    t = 0.0
+    for j, phase in enumerate(schedule):
+        for i, name in enumerate(names):
+            if name not in phase.contacts:
+                continue
+            t_anchor, anchor = anchors[i]
+            point = anchor + base_ref(t) - base_ref(t_anchor)
+            allowed = environment.allowed_for(name)
+            if name in phase.surfaces:
+                s = [k for k, srf in enumerate(environment.surfaces) if srf.name == phase.surfaces[name]]
+                if not s:
+                    raise PlanningError(ErrorCode.INVALID_REQUEST, f"phase {j} pins {name} to unknown surface "
+                                        f"{phase.surfaces[name]!r}; surfaces: {[x.name for x in environment.surfaces]}")
+                if s[0] not in allowed:
+                    raise PlanningError(ErrorCode.INVALID_REQUEST,
+                                        f"phase {j} pins {name} to surface {phase.surfaces[name]!r}, which it may "
+                                        "not touch")
+                chosen = s[0]
+            elif j > 0 and assignment[j - 1, i] >= 0:
+                chosen = assignment[j - 1, i]  # a continuing contact keeps its surface
+            else:
+                if not allowed:
+                    raise PlanningError(ErrorCode.INVALID_REQUEST,
+                                        f"{name} is in contact in phase {j} but no surface allows it")
+                chosen = min(allowed, key=lambda k: environment.surfaces[k].distance(point))
+            assignment[j, i] = chosen
+            if j == 0 or assignment[j - 1, i] != chosen:
+                anchors[i] = (t, environment.surfaces[chosen].project(point))
+                reference_log[i].append(anchors[i])
+        t += phase.duration
+
+    def reference(i: int, time_s: float) -> np.ndarray:
+        t_anchor, anchor = [a for a in reference_log[i] if a[0] <= time_s][-1]
+        return anchor + base_ref(time_s) - base_ref(t_anchor)
+
+    return assignment, reference
+
+
+def initial_configuration(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
+                          assignment: np.ndarray) -> np.ndarray:
+    """Reference posture, moved so the first phase's contacts rest on their surfaces on average."""
+    q0 = robot.reference_q.copy()
+    placements = robot.frame_placements(q0)
+    offsets = [environment.surfaces[s].normal * (environment.surfaces[s].local_coordinates(
+        placements[i].translation)[2]) for i, s in enumerate(assignment[0]) if s >= 0]
+    if offsets:
+        q0[0:3] -= np.mean(offsets, axis=0)
+    return q0
+
+
+def _slot_values(environment: Environment, s: int) -> np.ndarray:
+    srf = environment.surfaces[s]
+    return np.concatenate([srf.origin, srf.normal, srf.axis_u, srf.axis_v, [srf.friction]])
+
+
+def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal, schedule: ContactSchedule,
+                    settings: TrajOptSettings, layout: Layout, shape: ProblemShape,
+                    warm_start: dict | None = None) -> dict:
+    """Parameters, bounds and initial guess of one candidate, plus what extraction needs."""
+    names, n_ee, nj = robot.ee_names, len(robot.end_effectors), robot.n_joints
+    n_int = shape.n_intervals
+    par = shape.parameterization
+    durations = np.array([p.duration for p in schedule])
+    dt = durations / np.array(shape.intervals_per_phase)
+    node_phase = np.append(layout.interval_phase, len(schedule) - 1)
+    node_dt = dt[layout.interval_phase]
+    times = np.concatenate([[0.0], np.cumsum(node_dt)])
+    displacement = np.asarray(goal.base_displacement, float)
+
+    ee_initial = np.array([m.translation for m in robot.frame_placements(robot.reference_q)])
+    assignment, reference = assign_surfaces(robot, environment, schedule, ee_initial, displacement)
+    q0 = initial_configuration(robot, environment, schedule, assignment)
+    shift = q0[0:3] - robot.reference_q[0:3]
+    node_surface = assignment[node_phase]  # (K+1, E)
+    in_contact = node_surface >= 0
+
+    lbx, ubx = np.full(layout.n_x, -INF), np.full(layout.n_x, INF)
+    lbg, ubg = np.full(layout.n_g, -INF), np.full(layout.n_g, INF)
+    p = np.zeros(layout.n_p)
+
+    # --- bounds on variables
+    R0 = pin.Quaternion(q0[3:7]).toRotationMatrix()
+    base0 = lie.xi_from_pose(R0, q0[0:3]) if par == "tangent" else q0[0:7]
+    lbx[layout.base[0]] = ubx[layout.base[0]] = base0
+    j_lo, j_hi = robot.q_lower[7:], robot.q_upper[7:]
+    lbx[layout.joints], ubx[layout.joints] = j_lo, j_hi
+    lbx[layout.joints[0]] = ubx[layout.joints[0]] = q0[7:]
+    if goal.constrain_full_posture:
+        lbx[layout.joints[-1]] = ubx[layout.joints[-1]] = q0[7:]
+    v_lim = robot.v_limit[6:]
+    lbx[layout.velocity[:, 6:]], ubx[layout.velocity[:, 6:]] = -v_lim, v_lim
+    lbx[layout.velocity[0]] = ubx[layout.velocity[0]] = 0.0
+    lbx[layout.velocity[-1]] = ubx[layout.velocity[-1]] = 0.0
+    free_force = ~in_contact[:-1]
+    lbx[layout.force[free_force]] = ubx[layout.force[free_force]] = 0.0
+
+    # --- bounds on constraints
+    lbg[layout.g_integration] = ubg[layout.g_integration] = 0.0
+    lbg[layout.g_base_wrench] = ubg[layout.g_base_wrench] = 0.0
+    limited = np.isfinite(robot.effort_limit[6:])
+    lbg[layout.g_effort[:, limited]], ubg[layout.g_effort[:, limited]] = -1.0, 1.0
+    active_cone = layout.g_cone[in_contact[:-1]]  # (n_active, 5)
+    lbg[active_cone[:, 0]], ubg[active_cone[:, 0]] = 0.0, INF
+    ubg[active_cone[:, 1:]] = 0.0
+    for k, i in zip(*np.nonzero(in_contact)):
+        srf = environment.surfaces[node_surface[k, i]]
+        rows = layout.g_slot[k, i]
+        lbg[rows[0]] = ubg[rows[0]] = 0.0
+        lbg[rows[1]], ubg[rows[1]] = -srf.half_length_u, srf.half_length_u
+        lbg[rows[2]], ubg[rows[2]] = -srf.half_length_v, srf.half_length_v
+    sticking = in_contact[:-1] & in_contact[1:] & (node_surface[:-1] == node_surface[1:])
+    lbg[layout.g_stick[sticking]] = ubg[layout.g_stick[sticking]] = 0.0
+    for k in range(n_int + 1):
+        for i, name in enumerate(names):
+            ref = reference(i, times[k]) + shift
+            for s in environment.allowed_for(name):
+                if s != node_surface[k, i] and environment.surfaces[s].covers(ref, GUARD_MARGIN):
+                    lbg[layout.g_guard[k, i, s]] = 0.0
+    lbg[layout.g_goal_position] = ubg[layout.g_goal_position] = 0.0
+    if goal.constrain_full_posture:
+        lbg[layout.g_goal_rotation] = ubg[layout.g_goal_rotation] = 0.0
+
+    # --- parameters
+    p[layout.p_dt] = dt
+    default_slot = _slot_values(environment, 0)  # inactive slots get a valid, unused geometry
+    slot_values = np.array([_slot_values(environment, s) for s in range(len(environment.surfaces))])
+    p[layout.p_slot] = np.where(in_contact[..., None], slot_values[np.maximum(node_surface, 0)], default_slot)
+    p[layout.p_surface] = np.array([np.concatenate([s.origin, s.normal]) for s in environment.surfaces])
+    goal_position = q0[0:3] + displacement
+    p[layout.p_goal] = np.concatenate([goal_position, R0.ravel(order="F")])
+    p[layout.p_reference_joints] = q0[7:]
+    p[layout.p_weights] = [settings.weight_acceleration, settings.weight_force, settings.weight_posture,
+                           settings.weight_base_velocity]
+
+    # --- initial guess
+    if warm_start is not None and warm_start.get("x") is not None and len(warm_start["x"]) == layout.n_x:
+        x0 = np.clip(warm_start["x"], lbx, ubx)
+        lam_x0, lam_g0 = warm_start.get("lam_x"), warm_start.get("lam_g")
+    else:
+        x0 = initial_guess(robot, environment, layout, par, q0, R0, displacement, times, node_surface)
+        lam_x0 = lam_g0 = None
+    args = {"x0": x0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
+    if lam_x0 is not None and lam_g0 is not None:
+        args.update(lam_x0=lam_x0, lam_g0=lam_g0)
+    return {"args": args, "times": times, "node_surface": node_surface, "q0": q0}
+
+
+def initial_guess(robot: RobotModel, environment: Environment, layout: Layout, par: str, q0: np.ndarray,
+                  R0: np.ndarray, displacement: np.ndarray, times: np.ndarray,
+                  node_surface: np.ndarray) -> np.ndarray:
+    """Base on a straight line to the goal at constant speed, reference joints, weight shared by contacts."""
+    x0 = np.zeros(layout.n_x)
+    total = times[-1]
+    for k, t in enumerate(times):
+        position = q0[0:3] + displacement * t / total
+        x0[layout.base[k]] = lie.xi_from_pose(R0, position) if par == "tangent" else np.concatenate(
+            [position, q0[3:7]])
+        x0[layout.joints[k]] = q0[7:]
+        if 0 < k < len(times) - 1:
+            x0[layout.velocity[k, 0:3]] = R0.T @ displacement / total
+    for k in range(len(times) - 1):
+        active = np.nonzero(node_surface[k] >= 0)[0]
+        for i in active:
+            x0[layout.force[k, i]] = environment.surfaces[node_surface[k, i]].normal / len(active)
+    return x0
+
+
+def count_violations(x: np.ndarray, g: np.ndarray, args: dict, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Masks of violated variable bounds and constraints (outside [lb - tol, ub + tol]); NaN is violated."""
+    def outside(value: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        return ~((value >= lo - tolerance) & (value <= hi + tolerance))
+
+    return outside(x, args["lbx"], args["ubx"]), outside(g, args["lbg"], args["ubg"])
+
+
+def _violated_groups(layout: Layout, g_mask: np.ndarray, x_mask: np.ndarray) -> dict[str, int]:
+    groups = {name[2:]: int(np.count_nonzero(g_mask[getattr(layout, name)]))
+              for name in ("g_integration", "g_base_wrench", "g_effort", "g_cone", "g_slot", "g_guard", "g_stick",
+                           "g_goal_position", "g_goal_rotation")}
+    groups["variable_bounds"] = int(np.count_nonzero(x_mask))
+    return {k: v for k, v in groups.items() if v}
+
+
+def extract_trajectory(robot: RobotModel, environment: Environment, schedule: ContactSchedule, layout: Layout,
+                       par: str, x: np.ndarray, times: np.ndarray, node_surface: np.ndarray,
+                       tau_scaled: np.ndarray) -> Trajectory:
+    n_nodes = len(times)
+    q = np.zeros((n_nodes, robot.model.nq))
+    for k in range(n_nodes):
+        base = x[layout.base[k]]
+        if par == "tangent":
+            R, pos = lie.pose_from_xi(base)
+            quat = lie.rotation_to_quat(R)
+        else:
+            pos, quat = base[0:3], base[3:7] / np.linalg.norm(base[3:7])
+        q[k, 0:3], q[k, 3:7], q[k, 7:] = pos, quat, x[layout.joints[k]]
+    weight = robot.mass * robot.gravity
+    return Trajectory(times=times, q=q, v=x[layout.velocity], a=x[layout.acceleration],
+                      forces=x[layout.force] * weight, tau=tau_scaled, contact=node_surface >= 0,
+                      surface=node_surface, joint_names=list(robot.joint_names), end_effectors=robot.ee_names,
+                      surface_names=[s.name for s in environment.surfaces], schedule=tuple(schedule))
+
+
+def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSchedule,
+                   settings: TrajOptSettings, robot_name: str = "talos", max_iterations: int | None = None,
+                   warm_start: dict | None = None, penalty: float = -10.0) -> TrajOptResult:
+    """Run the TO on one schedule with an iteration budget; fitness = penalty x violations."""
+    robot = load_robot(robot_name)
+    shape = shape_for(robot, environment, schedule, settings)
+    fresh = shape not in _CACHE
+    problem = get_problem(robot, shape, settings)
+    start = time.perf_counter()
+    setup = setup_candidate(robot, environment, goal, schedule, settings, problem.layout, shape, warm_start)
+    setup_time = time.perf_counter() - start
+    budget = settings.max_solver_iterations if max_iterations is None else max_iterations
+    problem.limit.budget, problem.limit.count = budget, 0
+    start = time.perf_counter()
+    sol = problem.solver(**setup["args"])
+    solve_time = time.perf_counter() - start
+    stats = problem.solver.stats()
+    x, g = np.asarray(sol["x"]).ravel(), np.asarray(sol["g"]).ravel()
+    x_mask, g_mask = count_violations(x, g, setup["args"], settings.violation_tolerance)
+    violations = int(np.count_nonzero(x_mask) + np.count_nonzero(g_mask))
+    layout = problem.layout
+    effort = np.where(np.isfinite(robot.effort_limit[6:]), robot.effort_limit[6:], 1.0)
+    tau = np.concatenate([g[layout.g_base_wrench] * robot.mass * robot.gravity, g[layout.g_effort] * effort], axis=1)
+    eval_time = sum(v for k, v in stats.items() if k.startswith("t_wall_nlp_"))
+    solve_stats = SolveStats(status=str(stats.get("return_status")), iterations=int(stats.get("iter_count", 0)),
+                             build_time_s=problem.build_time_s if fresh else 0.0, setup_time_s=setup_time,
+                             solve_time_s=solve_time, function_eval_time_s=float(eval_time),
+                             variables=layout.n_x, constraints=layout.n_g, nodes=shape.n_intervals + 1)
+    trajectory = extract_trajectory(robot, environment, schedule, layout, shape.parameterization, x,
+                                    setup["times"], setup["node_surface"], tau)
+    return TrajOptResult(violations=violations, fitness=penalty * violations,
+                         violated_groups=_violated_groups(layout, g_mask, x_mask), stats=solve_stats,
+                         trajectory=trajectory,
+                         warm_start={"x": x, "lam_x": np.asarray(sol["lam_x"]).ravel(),
+                                     "lam_g": np.asarray(sol["lam_g"]).ravel()})
+
+
+def nan_safe(value: float) -> float:
+    return value if math.isfinite(value) else float("inf")
