@@ -33,6 +33,7 @@ STAMP_VENV := $(VENV_ABS)/bin/python
 STAMP_DEPS := $(VENV_ABS)/.stamp-deps-$(LOCK_KEY)
 STAMP_MSGS := $(VENV_ABS)/.stamp-msgs-$(MSG_KEY)
 STAMP_PKG  := $(VENV_ABS)/.stamp-pkg-$(PKG_KEY)
+STAMP_CHROMIUM := $(VENV_ABS)/.stamp-chromium
 
 # Network discipline for everything ROS-related started by these targets.
 ROS_ENV = ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_STATIC_PEERS= \
@@ -43,8 +44,16 @@ ROS_ENV = ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_STATIC_PEERS= \
 help:
 	@sed -n '3,7p' Makefile | sed 's/^# *//'
 
-setup: $(STAMP_DEPS) $(STAMP_MSGS) $(STAMP_PKG)
+setup: $(STAMP_DEPS) $(STAMP_MSGS) $(STAMP_PKG) $(STAMP_CHROMIUM)
 	@echo "setup: $(VENV) is ready"
+
+# Headless Chromium loads the HTML animation in test/test_figures.py (the test skips without it).
+# Not being able to install it (no root) only warns; the stamp is then not written, so setup retries.
+$(STAMP_CHROMIUM): | $(STAMP_VENV)
+	@if command -v chromium >/dev/null; then touch $@; \
+	elif [ "$$(id -u)" = 0 ] && apt-get update && apt-get install -y --no-install-recommends chromium; then \
+	  touch $@; \
+	else echo "setup: warning: chromium not installed (apt-get install chromium as root); HTML test skipped"; fi
 
 $(STAMP_VENV):
 	$(PYTHON) -m venv $(VENV_ABS)

@@ -137,10 +137,11 @@ def test_callback_exception_propagates_and_pool_recovers(pool: ProcessExecutor) 
 def test_workers_start_with_single_threaded_blas(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("OMP_NUM_THREADS", "8")
     with ProcessExecutor(workers=1) as executor:
+        assert executor.evaluate(jobs.env_value, ["MKL_NUM_THREADS"]) == ["1"]
+        # The exec-time environment (after the worker is up), i.e. before numpy was imported.
         pid = executor.pids()[0]
         environ = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
         assert b"OMP_NUM_THREADS=1" in environ and b"OPENBLAS_NUM_THREADS=1" in environ
-        assert executor.evaluate(os.environ.get, ["MKL_NUM_THREADS"]) == ["1"]
     assert os.environ["OMP_NUM_THREADS"] == "8"  # the parent's environment is restored
     assert not alive(pid)
 
@@ -185,7 +186,7 @@ def test_unknown_kind() -> None:
 
 def test_dask_backend_on_local_cluster() -> None:
     pytest.importorskip("distributed", reason="dask.distributed is not installed")
-    with make_executor("dask", workers=2, timeout_s=3.0) as ex:
+    with make_executor("dask", workers=2, timeout_s=1.0) as ex:
         assert ex.workers == 2
         seen: list[int] = []
         results = ex.evaluate(jobs.square, list(range(8)), on_result=lambda i, r: seen.append(i))
@@ -194,9 +195,14 @@ def test_dask_backend_on_local_cluster() -> None:
         errors = ex.evaluate(jobs.fail_if_negative, [1.0, -1.0])
         assert errors[0] == 1.0 and errors[1] == EvalFailure("error: ValueError: negative input -1.0")
         # Workers are single-threaded for BLAS.
-        assert ex.evaluate(os.environ.get, ["OMP_NUM_THREADS"]) == ["1"]
+        assert ex.evaluate(jobs.env_value, ["OMP_NUM_THREADS"]) == ["1"]
         crashed = ex.evaluate(jobs.die_if_negative, [1.0, -1.0, 2.0])
         assert crashed == [1.0, EvalFailure("crashed"), 2.0]
         timed = ex.evaluate(jobs.sleep_then_return, [0.05, 30.0, 0.05])
         assert timed == [0.05, EvalFailure("timeout"), 0.05]
         assert ex.evaluate(jobs.square, [3]) == [9]
+        assert ex.evaluate(jobs.square, [1, 2], should_stop=lambda: True) == [
+            EvalFailure("cancelled")
+        ] * 2
+    with make_executor("dask", workers=1, initializer=jobs.set_marker, initargs=("dask",)) as ex:
+        assert ex.evaluate(jobs.read_marker, [0, 1]) == ["dask", "dask"]

@@ -33,6 +33,10 @@ def sleep_then_return(seconds: float) -> float:
     return seconds
 
 
+def env_value(name: str) -> str | None:
+    return os.environ.get(name)
+
+
 def count_calls(_: Any) -> tuple[int, int]:
     global _calls
     _calls += 1

@@ -1,11 +1,139 @@
-"""Placeholder entry point; the real implementation replaces this file."""
+"""``tocsd``: offline use of the planner — plan, bench, replay, render."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
 import sys
+from pathlib import Path
+
+from tocsd_ros.core.errors import PlanningError
 
 
-def main(argv=None):
-    print('not implemented yet', file=sys.stderr)
-    return 2
+def _plan_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("plan", help="plan a scenario and write summary.json, trajectory.npz, plan.mcap, figures")
+    p.add_argument("--scenario", default="handrails", help="handrails, chimney, flat or custom")
+    p.add_argument("--distance", type=float, help="forward base displacement (m), replaces the scenario's x")
+    p.add_argument("--dz", type=float, help="base height change (m), replaces the scenario's z")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
+    p.add_argument("--executor", choices=["process", "serial", "dask"], default=None)
+    p.add_argument("--scheduler", default=None, help="dask scheduler address (default: local cluster)")
+    p.add_argument("--population", type=int, default=None)
+    p.add_argument("--elites", type=int, default=None)
+    p.add_argument("--iterations", type=int, default=None, help="CEM iterations (K)")
+    p.add_argument("--free-phases", type=int, default=None)
+    p.add_argument("--solver-iterations", type=int, default=None, help="Ipopt budget per candidate")
+    p.add_argument("--parameterization", choices=["tangent", "quaternion"], default=None)
+    p.add_argument("--time-limit", type=float, default=None, help="seconds (0 = none)")
+    p.add_argument("--out", default="out/plan", help="output directory")
+    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no live progress display")
 
 
-if __name__ == '__main__':
+def plan_overrides(args: argparse.Namespace, scenario_goal: tuple[float, float, float]) -> dict:
+    search = {k: v for k, v in {
+        "seed": args.seed, "workers": args.workers, "executor": args.executor,
+        "scheduler_address": args.scheduler, "population_size": args.population, "elites": args.elites,
+        "max_iterations": args.iterations, "free_phases": args.free_phases, "time_limit": args.time_limit,
+    }.items() if v is not None}
+    trajopt = {k: v for k, v in {"max_solver_iterations": args.solver_iterations,
+                                 "parameterization": args.parameterization}.items() if v is not None}
+    goal: dict = {}
+    if args.distance is not None or args.dz is not None:
+        x, y, z = scenario_goal
+        goal["base_displacement"] = (x if args.distance is None else args.distance, y,
+                                     z if args.dz is None else args.dz)
+    return {"search": search, "trajopt": trajopt, "goal": goal}
+
+
+def run_plan(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from tocsd_ros.core.params import load_scenario
+    from tocsd_ros.core.planner import Planner, request_for_scenario
+    from tocsd_ros.progress import ProgressDisplay
+
+    base = load_scenario(args.scenario)
+    request = request_for_scenario(args.scenario, plan_overrides(args, base.goal.base_displacement))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    planner = Planner()
+    try:
+        with ProgressDisplay(request.scenario.search, enabled=not args.quiet) as display:
+            result = planner.plan(request, on_progress=display.update)
+    finally:
+        planner.close()
+    summary = result.summary()
+    summary.update(scenario=args.scenario, goal=list(request.goal.base_displacement),
+                   machine={"cores": os.cpu_count()})
+    if result.trajectory is not None:
+        np.savez_compressed(out / "trajectory.npz", **result.trajectory.to_arrays())
+        summary["trajectory_file"] = "trajectory.npz"
+    try:
+        from tocsd_ros.io.recording import write_plan
+
+        summary["recording"] = str(write_plan(result, request, out))
+    except ImportError:
+        pass
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    if not args.no_figures and result.trajectory is not None:
+        try:
+            from tocsd_ros.io.render import render_plan
+        except ImportError:
+            render_plan = None
+        if render_plan is not None:
+            from tocsd_ros.core.robot import load_robot
+
+            render_plan(result, request.environment, load_robot(request.scenario.robot), out)
+    print(f"{result.code.name}: {result.message}")
+    print(f"feasible={result.feasible} violations={result.violations} wall_time={result.planning_time:.1f}s "
+          f"cem_iterations={result.cem_iterations} evaluations={result.evaluations} -> {out / 'summary.json'}")
+    return 0 if result.feasible else 1
+
+
+def _json_default(value: object) -> object:
+    import numpy as np
+
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.integer, np.floating)):
+        return value.item()
+    return str(value)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(prog="tocsd", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    _plan_parser(sub)
+    for name, text in (("bench", "benchmarks: trajopt, pool, experiments, report"),
+                       ("replay", "republish a recorded plan (.mcap) on ROS 2 topics"),
+                       ("render", "figures and HTML animation from a recorded plan (.mcap)")):
+        sub.add_parser(name, help=text, add_help=False)
+    if argv and argv[0] in ("bench", "replay", "render"):
+        return _delegate(argv[0], argv[1:])
+    args = parser.parse_args(argv)
+    try:
+        return run_plan(args)
+    except PlanningError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _delegate(command: str, rest: list[str]) -> int:
+    if command == "bench":
+        from tocsd_ros.bench import bench_main
+
+        return bench_main(rest)
+    if command == "replay":
+        from tocsd_ros.ros.replay_node import replay_main
+
+        return replay_main(rest)
+    from tocsd_ros.io.render import render_main
+
+    return render_main(rest)
+
+
+if __name__ == "__main__":
     sys.exit(main())

@@ -61,7 +61,7 @@ class TrajOptSettings:
     parameterization: str = "tangent"
     max_solver_iterations: int = 50
     polish_iterations: int = 200
-    nodes_per_free_phase: int = 5
+    nodes_per_free_phase: int = 4
     fixed_phase_dt: float = 0.1  # nominal step of the scenario's fixed phases
     violation_tolerance: float = 1e-5
     # Regularisation (dimensionless; forces in body weights, see transcription): small, keeps the
@@ -71,6 +71,7 @@ class TrajOptSettings:
     weight_posture: float = 1e-2
     weight_base_velocity: float = 1e-3
     linear_solver: str = "mumps"
+    compile_derivatives: bool = True  # gcc -O1 once per machine (cached); interpreted otherwise
 
 
 @dataclass(frozen=True)

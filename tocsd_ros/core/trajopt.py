@@ -29,9 +29,11 @@ from .params import TaskGoal, TrajOptSettings
 from .result import SolveStats, Trajectory, TrajOptResult
 from .robot import RobotModel, load_robot
 from .schedule import ContactSchedule
-from .transcription import N_SLOT, Layout, ProblemShape, base_variable_size, build_nlp
+from .codegen import compile_functions
+from .transcription import Layout, ProblemShape, build_nlp
 
 GUARD_MARGIN = 0.05  # m: a guard covers its patch plus this margin
+GUARD_BLOCK = 4
 INF = np.inf
 
 
@@ -87,11 +89,13 @@ def get_problem(robot: RobotModel, shape: ProblemShape, settings: TrajOptSetting
     if cached is not None:
         return cached
     start = time.perf_counter()
-    nlp, layout = build_nlp(robot, shape)
+    nlp, derivatives, layout = build_nlp(robot, shape, compile_functions if settings.compile_derivatives else None)
     limit = IterationLimit(layout.n_x, layout.n_g, layout.n_p)
     options = {
         "print_time": False,
+        "calc_lam_p": False,  # needs derivatives of the compiled functions we do not provide
         "iteration_callback": limit,
+        **derivatives,
         "ipopt": {
             "print_level": 0, "sb": "yes", "linear_solver": settings.linear_solver,
             "hessian_approximation": "exact", "max_iter": HARD_MAX_ITER,
@@ -111,8 +115,10 @@ def intervals_for(schedule: ContactSchedule, settings: TrajOptSettings) -> tuple
 
 def shape_for(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
               settings: TrajOptSettings) -> ProblemShape:
-    return ProblemShape(robot.name, settings.parameterization, intervals_for(schedule, settings),
-                        len(environment.surfaces))
+    # Guard slots come in blocks of four so environments with a similar surface count share one
+    # built (and compiled) problem; unused slots stay inactive.
+    slots = GUARD_BLOCK * math.ceil(len(environment.surfaces) / GUARD_BLOCK)
+    return ProblemShape(robot.name, settings.parameterization, intervals_for(schedule, settings), slots)
 
 
 def _base_reference(p0: np.ndarray, displacement: np.ndarray, total: float):
@@ -255,7 +261,8 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
     default_slot = _slot_values(environment, 0)  # inactive slots get a valid, unused geometry
     slot_values = np.array([_slot_values(environment, s) for s in range(len(environment.surfaces))])
     p[layout.p_slot] = np.where(in_contact[..., None], slot_values[np.maximum(node_surface, 0)], default_slot)
-    p[layout.p_surface] = np.array([np.concatenate([s.origin, s.normal]) for s in environment.surfaces])
+    surface_rows = np.array([np.concatenate([s.origin, s.normal]) for s in environment.surfaces])
+    p[layout.p_surface] = np.vstack([surface_rows, np.tile(surface_rows[:1], (shape.n_surfaces - len(surface_rows), 1))])
     goal_position = q0[0:3] + displacement
     p[layout.p_goal] = np.concatenate([goal_position, R0.ravel(order="F")])
     p[layout.p_reference_joints] = q0[7:]
@@ -367,6 +374,3 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
                          warm_start={"x": x, "lam_x": np.asarray(sol["lam_x"]).ravel(),
                                      "lam_g": np.asarray(sol["lam_g"]).ravel()})
 
-
-def nan_safe(value: float) -> float:
-    return value if math.isfinite(value) else float("inf")

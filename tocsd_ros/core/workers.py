@@ -30,7 +30,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from multiprocessing.connection import Connection, wait
-from typing import Any, Callable, Iterator, Protocol, Sequence
+from typing import Any, Callable, Iterator, Protocol, Sequence, TypeVar
 
 _log = logging.getLogger(__name__)
 
@@ -104,8 +104,11 @@ class _Collector:
             self._on_result(index, result)
 
 
+_E = TypeVar("_E", bound="_ExecutorBase")
+
+
 class _ExecutorBase:
-    def __enter__(self) -> Any:
+    def __enter__(self: _E) -> _E:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -287,14 +290,15 @@ class ProcessExecutor(_ExecutorBase):
         out = _Collector(len(payloads), on_result)
         pending = deque(range(len(payloads)))
         try:
-            while pending or any(w.job is not None for w in self._pool):
+            while pending or self._busy():
                 if pending and should_stop is not None and should_stop():
                     while pending:
                         out.put(pending.popleft(), EvalFailure("cancelled"))
                 for slot, worker in enumerate(self._pool):
                     if pending and worker.ready and worker.job is None:
                         self._submit(slot, fn, pending, payloads, out)
-                self._wait(out, poll=should_stop is not None and bool(pending))
+                if pending or self._busy():
+                    self._wait(out, poll=should_stop is not None and bool(pending))
         finally:
             # Only reached with jobs in flight if on_result/should_stop raised: their late
             # replies would be mistaken for the next call's results, so drop those workers.
@@ -302,6 +306,9 @@ class ProcessExecutor(_ExecutorBase):
                 if worker.job is not None:
                     self._replace(slot)
         return out.results
+
+    def _busy(self) -> bool:
+        return any(w.job is not None for w in self._pool)
 
     def _submit(
         self,
@@ -463,6 +470,8 @@ class DaskExecutor(_ExecutorBase):
         on_result: OnResult | None = None,
         should_stop: ShouldStop | None = None,
     ) -> list[Any]:
+        import asyncio  # distinct TimeoutError before Python 3.11 (ROS 2 Humble)
+
         from distributed import wait as dask_wait
 
         self.workers = self._threads()  # an external cluster may have scaled
@@ -482,14 +491,16 @@ class DaskExecutor(_ExecutorBase):
                 timeout = min(d for _, d in running.values()) - time.monotonic()
                 if should_stop is not None and pending:
                     timeout = min(timeout, _STOP_POLL_S)
-                if timeout > 0:
+                try:
                     done, _ = dask_wait(
                         list(running),
-                        timeout=None if timeout == float("inf") else timeout,
+                        timeout=None if timeout == float("inf") else max(timeout, 0.0),
                         return_when="FIRST_COMPLETED",
                     )
-                    for future in done:
-                        out.put(running.pop(future)[0], self._outcome(future))
+                except (TimeoutError, asyncio.TimeoutError):  # raised, not an empty "done"
+                    done = set()
+                for future in done:
+                    out.put(running.pop(future)[0], self._outcome(future))
                 now = time.monotonic()
                 for future, (index, deadline) in list(running.items()):
                     if now >= deadline:

@@ -1,0 +1,214 @@
+"""Whole-body TO on Talos: violation counting, convergence, physics re-check, solver reuse, warm start,
+surface assignment.
+
+Problems are grouped so that each shape is built once per module (the build dominates the run time).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from tocsd_ros.core import trajopt
+from tocsd_ros.core.environment import make_environment
+from tocsd_ros.core.params import TaskGoal, TrajOptSettings, load_scenario
+from tocsd_ros.core.result import PhysicsCheck, TrajOptResult
+from tocsd_ros.core.robot import RobotModel, load_robot
+from tocsd_ros.core.schedule import make_phase, phase_from_dict
+from tocsd_ros.core.verify import physics_check
+
+ITERATIONS = 200
+WALK = (0.3, 0.0, 0.0)
+TANGENT = TrajOptSettings(parameterization="tangent")
+QUATERNION = TrajOptSettings(parameterization="quaternion")
+
+
+@pytest.fixture(scope="module")
+def robot() -> RobotModel:
+    return load_robot("talos")
+
+
+@pytest.fixture(scope="module")
+def flat():
+    return make_environment("flat")
+
+
+def feet_schedule(robot: RobotModel, durations: tuple[float, ...], swing_first: str = "left_foot"):
+    """Double support, single support (swinging ``swing_first``), double, the other foot, double."""
+    ee = robot.ee_names
+    both = ["left_foot", "right_foot"]
+    stance_first = "right_foot" if swing_first == "left_foot" else "left_foot"
+    contacts = [both, [stance_first], both, [swing_first], both]
+    return tuple(make_phase(c, d, ee) for c, d in zip(contacts, durations))
+
+
+def assert_physical(check: PhysicsCheck, robot: RobotModel, integration_tolerance: float = 1e-6) -> None:
+    weight = robot.mass * robot.gravity
+    assert check.max_base_wrench_residual < 1e-3, check
+    assert check.worst_effort_ratio <= 1 + 1e-6, check
+    assert check.worst_friction_violation <= 1e-6 * weight, check
+    assert check.max_contact_drift < 1e-5, check
+    assert check.max_penetration < 1e-5, check
+    assert check.max_integration_residual < integration_tolerance, check
+
+
+# --- violation counter ------------------------------------------------------------------------------
+
+def test_count_violations_on_hand_made_arrays() -> None:
+    tol = 1e-5
+    inf = np.inf
+    args = {"lbx": np.array([0.0, 0.0, 0.0, 0.0, -inf, 1.0]),
+            "ubx": np.array([1.0, 1.0, 1.0, 1.0, inf, 1.0]),
+            "lbg": np.array([-inf, 0.0, 0.0, -inf, 0.0]),
+            "ubg": np.array([inf, 0.0, 0.0, 2.0, 0.0])}
+    # inside, upper bound + tol/2, lower bound - 2 tol, NaN, unbounded huge value, equality + tol/2
+    x = np.array([0.5, 1.0 + tol / 2, -2 * tol, np.nan, 1e300, 1.0 - tol / 2])
+    # unbounded, equality + 2 tol, equality - tol/2, upper bound exactly, NaN
+    g = np.array([-1e300, 2 * tol, -tol / 2, 2.0, np.nan])
+    x_mask, g_mask = trajopt.count_violations(x, g, args, tol)
+    assert x_mask.tolist() == [False, False, True, True, False, False]
+    assert g_mask.tolist() == [False, True, False, False, True]
+    # infinite values against infinite bounds are never violated
+    x_inf = np.array([0.5, 0.5, 0.5, 0.5, -inf, 1.0])
+    x_mask, _ = trajopt.count_violations(x_inf, g, args, tol)
+    assert not x_mask.any()
+
+
+# --- solves ---------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def standing(robot: RobotModel, flat) -> TrajOptResult:
+    ee = robot.ee_names
+    both = ["left_foot", "right_foot"]
+    schedule = (make_phase(both, 0.4, ee), make_phase(both, 0.4, ee))
+    return trajopt.solve_schedule(flat, TaskGoal((0.0, 0.0, 0.0), True), schedule, TANGENT,
+                                  max_iterations=ITERATIONS)
+
+
+@pytest.fixture(scope="module")
+def walk_tangent(robot: RobotModel, flat) -> TrajOptResult:
+    return trajopt.solve_schedule(flat, TaskGoal(WALK, True), feet_schedule(robot, (0.3, 0.5, 0.3, 0.5, 0.3)),
+                                  TANGENT, max_iterations=ITERATIONS)
+
+
+@pytest.fixture(scope="module")
+def walk_quaternion(robot: RobotModel, flat) -> TrajOptResult:
+    return trajopt.solve_schedule(flat, TaskGoal(WALK, True), feet_schedule(robot, (0.3, 0.5, 0.3, 0.5, 0.3)),
+                                  QUATERNION, max_iterations=ITERATIONS)
+
+
+def test_standing_converges_and_is_physical(standing: TrajOptResult, robot: RobotModel, flat) -> None:
+    assert standing.violations == 0, standing.violated_groups
+    assert standing.feasible and standing.fitness == 0
+    assert_physical(physics_check(robot, flat, standing.trajectory), robot)
+    tr = standing.trajectory
+    assert tr.contact[:, :2].all() and not tr.contact[:, 2:].any()
+    # at rest at both ends, the feet carry the weight on average (momentum balance)
+    mean_lift = np.sum(tr.forces.sum(axis=1)[:, 2] * np.diff(tr.times)) / tr.duration
+    assert mean_lift == pytest.approx(robot.mass * robot.gravity, rel=1e-2)
+
+
+@pytest.mark.parametrize("name", ["walk_tangent", "walk_quaternion"])
+def test_flat_walk_converges_and_is_physical(name: str, request, robot: RobotModel, flat) -> None:
+    res: TrajOptResult = request.getfixturevalue(name)
+    assert res.violations == 0, res.violated_groups
+    assert res.stats.status == "Solve_Succeeded"
+    tr = res.trajectory
+    assert tr.q[-1, 0] == pytest.approx(tr.q[0, 0] + 0.3, abs=1e-5)
+    assert tr.q[-1, 1:3] == pytest.approx(tr.q[0, 1:3], abs=1e-5)
+    assert tr.duration == pytest.approx(1.9)
+    # the swing foot is free in its single-support phase: both feet were off the ground at some node
+    assert (~tr.contact[:, 0]).any() and (~tr.contact[:, 1]).any()
+    check = physics_check(robot, flat, tr)
+    if name == "walk_tangent":
+        # Exp(xi) Exp(V h) is exactly Pinocchio's free-flyer integration
+        assert_physical(check, robot)
+    else:
+        # The quaternion baseline integrates position with R_k v h and a first-order quaternion step:
+        # it differs from the SE(3) exponential by O(h^2 |omega| |v|) (~2e-3 here), not a defect.
+        assert_physical(check, robot, integration_tolerance=1e-2)
+
+
+def test_physics_check_detects_wrong_forces(walk_tangent: TrajOptResult, robot: RobotModel, flat) -> None:
+    tr = walk_tangent.trajectory
+    wrong = dataclasses.replace(tr, forces=tr.forces * 1.1)
+    check = physics_check(robot, flat, wrong)
+    assert check.max_base_wrench_residual > 0.05 * robot.mass * robot.gravity
+    shifted = tr.q.copy()
+    shifted[:, 2] -= 0.01  # sink the whole trajectory 1 cm into the ground
+    assert physics_check(robot, flat, dataclasses.replace(tr, q=shifted)).max_penetration == pytest.approx(
+        0.01, abs=1e-4)
+
+
+@pytest.fixture(scope="module")
+def walk_other(robot: RobotModel, flat, walk_tangent: TrajOptResult) -> TrajOptResult:
+    """Same shape as ``walk_tangent`` (built solver reused), other durations and swing order."""
+    schedule = feet_schedule(robot, (0.25, 0.6, 0.25, 0.6, 0.25), swing_first="right_foot")
+    return trajopt.solve_schedule(flat, TaskGoal(WALK, True), schedule, TANGENT, max_iterations=ITERATIONS)
+
+
+def test_reused_solver(walk_other: TrajOptResult, walk_tangent: TrajOptResult, robot: RobotModel, flat) -> None:
+    assert walk_other.stats.build_time_s == 0.0
+    assert walk_other.stats.nodes == walk_tangent.stats.nodes
+    assert walk_other.stats.variables == walk_tangent.stats.variables
+    assert walk_other.violations == 0, walk_other.violated_groups
+    a, b = walk_tangent.trajectory, walk_other.trajectory
+    assert b.duration == pytest.approx(1.95)
+    assert not np.allclose(a.times, b.times)
+    # the swing order is swapped: the contact matrices differ exactly in the feet columns swapped
+    assert not np.array_equal(a.contact, b.contact)
+    assert np.array_equal(a.contact[:, [1, 0]], b.contact[:, :2])
+    assert_physical(physics_check(robot, flat, b), robot)
+
+
+def test_warm_start_converges_faster(walk_other: TrajOptResult, robot: RobotModel, flat) -> None:
+    schedule = feet_schedule(robot, (0.25, 0.6, 0.25, 0.6, 0.25), swing_first="right_foot")
+    warm = trajopt.solve_schedule(flat, TaskGoal(WALK, True), schedule, TANGENT, max_iterations=ITERATIONS,
+                                  warm_start=walk_other.warm_start)
+    assert warm.violations == 0, warm.violated_groups
+    assert warm.stats.build_time_s == 0.0
+    assert warm.stats.iterations < walk_other.stats.iterations
+
+
+# --- surface assignment ---------------------------------------------------------------------------
+
+def assign(robot: RobotModel, scenario_name: str, free: list[list[str]], duration: float = 0.4):
+    scenario = load_scenario(scenario_name)
+    env = make_environment(scenario.environment)
+    ee = robot.ee_names
+    schedule = (tuple(phase_from_dict(p, ee, fixed=True) for p in scenario.leading_phases)
+                + tuple(make_phase(c, duration, ee) for c in free)
+                + tuple(phase_from_dict(p, ee, fixed=True) for p in scenario.trailing_phases))
+    ee_initial = np.array([m.translation for m in robot.frame_placements(robot.reference_q)])
+    assignment, reference = trajopt.assign_surfaces(robot, env, schedule, ee_initial,
+                                                    np.asarray(scenario.goal.base_displacement, float))
+    names = [s.name for s in env.surfaces]
+    table = [[names[s] if s >= 0 else None for s in row] for row in assignment]
+    return schedule, table, reference
+
+
+def test_assign_surfaces_handrails(robot: RobotModel) -> None:
+    LF, RF, LH, RH = robot.ee_names
+    free = [[LF, RF, LH, RH], [LF, LH, RH], [LF, RF], [RF, LH], [LF, RH], [LF, RF, LH, RH]]
+    schedule, table, reference = assign(robot, "handrails", free)
+    rail = {LH: "left_rail", RH: "right_rail", LF: "ground", RF: "ground"}
+    for phase, row in zip(schedule, table):
+        for name, surface in zip(robot.ee_names, row):
+            assert surface == (rail[name] if name in phase.contacts else None), (phase, row)
+    # a hand's reference point is re-anchored onto its rail: on the rail's top, inside its width
+    t_first_hand = sum(p.duration for p in schedule[:2])
+    point = reference(robot.ee_names.index(LH), t_first_hand)
+    assert point[1] == pytest.approx(0.5, abs=0.011) and point[2] == pytest.approx(0.9)
+
+
+def test_assign_surfaces_chimney(robot: RobotModel) -> None:
+    LF, RF, LH, RH = robot.ee_names
+    free = [[RF, LH, RH], [LF, RF, LH, RH], [LF, LH, RH], [LF, RF], [LH, RH], [LF, RF, LH, RH]]
+    schedule, table, _ = assign(robot, "chimney", free)
+    assert table[0] == ["ground", "ground", None, None]
+    assert table[1] == [None] * 4
+    wall = {LF: "left_wall", LH: "left_wall", RF: "right_wall", RH: "right_wall"}
+    for phase, row in zip(schedule[2:], table[2:]):  # pinned onto the walls, then kept (also after a swing)
+        for name, surface in zip(robot.ee_names, row):
+            assert surface == (wall[name] if name in phase.contacts else None), (phase, row)

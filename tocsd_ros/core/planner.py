@@ -1,0 +1,322 @@
+"""The bi-level planner (paper Alg. 2): CEM-MD proposes contact sequences, the TO scores them.
+
+For K iterations: ask CEM-MD for N members, decode each into a schedule (scenario's fixed phases
+around the free ones), evaluate them with the TO under a fixed iteration budget in worker processes,
+fitness = penalty x violations (a failed evaluation scores the worst fitness seen minus a penalty),
+tell CEM-MD, stop at the first feasible member. The best member is then re-solved, warm-started
+from its own solution with a larger budget, and re-checked with Pinocchio.
+"""
+from __future__ import annotations
+
+import os
+import time
+import uuid
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .cem import CemMD, CemParameters, Population
+from .environment import Environment, make_environment
+from .errors import ErrorCode, PlanningError
+from .params import Scenario, TaskGoal, load_scenario
+from .result import PhysicsCheck, TrajOptResult, Trajectory
+from .robot import load_robot
+from .schedule import ContactSchedule, decode_member, phase_from_dict, schedule_to_dicts
+from .trajopt import solve_schedule
+from .workers import CandidateExecutor, EvalFailure, make_executor
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """What to plan: a scenario's settings (fixed phases, hyperparameters) applied to an environment/goal."""
+    scenario: Scenario
+    environment: Environment
+    goal: TaskGoal
+    plan_id: str = field(default_factory=lambda: uuid.uuid4().hex[:12])
+
+
+@dataclass(frozen=True)
+class CandidatePayload:
+    """One TO evaluation, sent to a worker process (picklable, no rclpy)."""
+    robot: str
+    environment: Environment
+    goal: TaskGoal
+    schedule: ContactSchedule
+    settings: object  # TrajOptSettings
+    max_iterations: int
+    penalty: float
+    warm_start: dict | None = None
+
+
+def evaluate_candidate(payload: CandidatePayload) -> TrajOptResult:
+    """Worker entry point; the built solver stays cached in the worker between calls."""
+    return solve_schedule(payload.environment, payload.goal, payload.schedule, payload.settings,
+                          robot_name=payload.robot, max_iterations=payload.max_iterations,
+                          warm_start=payload.warm_start, penalty=payload.penalty)
+
+
+@dataclass
+class CandidateRecord:
+    iteration: int
+    index: int
+    schedule: list[dict]
+    fitness: float
+    violations: int | None  # None when the evaluation failed
+    failure: str | None
+    solver_status: str | None
+    solver_iterations: int | None
+    solve_time_s: float | None
+    violated_groups: dict[str, int]
+
+
+@dataclass
+class Progress:
+    plan_id: str
+    iteration: int  # 1-based CEM iteration in progress
+    evaluated: int
+    best_violations: int  # -1 until something was scored
+    best_fitness: float
+    feasible_found: bool
+    elapsed: float
+    best_schedule: list[dict]
+    last_candidate: CandidateRecord | None = None
+
+
+@dataclass
+class PlanResult:
+    plan_id: str
+    code: ErrorCode
+    message: str
+    feasible: bool
+    violations: int
+    trajectory: Trajectory | None
+    schedule: list[dict]
+    planning_time: float
+    cem_iterations: int
+    evaluations: int
+    best_violations_per_iteration: list[int]
+    candidates: list[CandidateRecord]
+    physics: PhysicsCheck | None
+    seed: int
+    scenario: str
+    polish: dict | None = None
+
+    def summary(self) -> dict:
+        return {"plan_id": self.plan_id, "code": self.code.name, "message": self.message,
+                "feasible": self.feasible, "violations": self.violations, "wall_time_s": self.planning_time,
+                "cem_iterations": self.cem_iterations, "evaluations": self.evaluations,
+                "contact_sequence": self.schedule, "seed": self.seed, "scenario": self.scenario,
+                "best_violations_per_iteration": self.best_violations_per_iteration,
+                "physics_check": self.physics.as_dict() if self.physics else None, "polish": self.polish,
+                "candidates": [c.__dict__ for c in self.candidates]}
+
+
+ProgressCallback = Callable[[Progress], None]
+
+
+def request_for_scenario(name: str, overrides: dict | None = None, extra_surfaces=(),
+                         environment: str | None = None) -> PlanRequest:
+    """A plan request from a named scenario (CLI, benchmarks, tests)."""
+    scenario = load_scenario(name, overrides)
+    robot = load_robot(scenario.robot)
+    env = make_environment(scenario.environment if environment is None else environment, extra_surfaces,
+                           robot.ee_names)
+    return PlanRequest(scenario, env, scenario.goal)
+
+
+def usable_codes(codes: tuple[int, ...], ee_names: list[str], environment: Environment) -> list[int]:
+    """Codes whose every end-effector has at least one surface it may touch."""
+    reachable = [bool(environment.allowed_for(name)) for name in ee_names]
+    return [c for c in codes if all(reachable[i] for i in range(len(ee_names)) if c >> i & 1)]
+
+
+class Planner:
+    """Runs plans; owns (or borrows) a worker pool so built solvers survive between plans."""
+
+    def __init__(self, executor: CandidateExecutor | None = None) -> None:
+        self._executor = executor
+        self._owns_executor = executor is None
+
+    def close(self) -> None:
+        if self._owns_executor and self._executor is not None:
+            self._executor.close()
+            self._executor = None
+
+    def _executor_for(self, request: PlanRequest) -> CandidateExecutor:
+        if self._executor is None:
+            s = request.scenario.search
+            self._executor = make_executor(s.executor, s.workers or os.cpu_count() or 1,
+                                           timeout_s=s.candidate_timeout_s,
+                                           address=s.scheduler_address or None)
+        return self._executor
+
+    def plan(self, request: PlanRequest, on_progress: ProgressCallback | None = None,
+             should_cancel: Callable[[], bool] | None = None) -> PlanResult:
+        return _PlanRun(self, request, on_progress, should_cancel).run()
+
+
+class _PlanRun:
+    """State of one plan: best-so-far bookkeeping, stop reasons, progress reports."""
+
+    def __init__(self, planner: Planner, request: PlanRequest, on_progress: ProgressCallback | None,
+                 should_cancel: Callable[[], bool] | None) -> None:
+        self.request = request
+        self.scenario = request.scenario
+        self.search = request.scenario.search
+        self.robot = load_robot(request.scenario.robot)
+        self.executor = planner._executor_for(request)
+        self.on_progress = on_progress
+        self.should_cancel = should_cancel or (lambda: False)
+        self.start = time.monotonic()
+        self.seed = self.search.seed if self.search.seed is not None else int.from_bytes(os.urandom(4), "little")
+        ee = self.robot.ee_names
+        self.leading = tuple(phase_from_dict(p, ee, fixed=True) for p in self.scenario.leading_phases)
+        self.trailing = tuple(phase_from_dict(p, ee, fixed=True) for p in self.scenario.trailing_phases)
+        self.candidates: list[CandidateRecord] = []
+        self.best: TrajOptResult | None = None
+        self.best_fitness = -np.inf
+        self.worst_fitness: float | None = None
+        self.best_per_iteration: list[int] = []
+        self.iteration = 0
+        self.stop_reason: ErrorCode | None = None
+
+    # --- stopping
+    def _stop_requested(self) -> bool:
+        if self.stop_reason is None:
+            if self.should_cancel():
+                self.stop_reason = ErrorCode.CANCELLED
+            elif self.search.time_limit > 0 and time.monotonic() - self.start > self.search.time_limit:
+                self.stop_reason = ErrorCode.TIMEOUT
+        return self.stop_reason is not None
+
+    # --- progress
+    def _report(self, last: CandidateRecord | None = None) -> None:
+        if self.on_progress is None:
+            return
+        self.on_progress(Progress(
+            plan_id=self.request.plan_id, iteration=self.iteration, evaluated=len(self.candidates),
+            best_violations=self.best.violations if self.best else -1,
+            best_fitness=float(self.best_fitness) if self.best else 0.0,
+            feasible_found=bool(self.best and self.best.feasible), elapsed=time.monotonic() - self.start,
+            best_schedule=schedule_to_dicts(self.best.trajectory.schedule) if self.best else [],
+            last_candidate=last))
+
+    def _payload(self, schedule: ContactSchedule, max_iterations: int | None = None,
+                 warm_start: dict | None = None) -> CandidatePayload:
+        t = self.scenario.trajopt
+        return CandidatePayload(self.robot.name, self.request.environment, self.request.goal, schedule, t,
+                                max_iterations or t.max_solver_iterations, self.search.violation_penalty, warm_start)
+
+    def _record(self, index: int, schedule: ContactSchedule, outcome: object) -> CandidateRecord:
+        if isinstance(outcome, TrajOptResult):
+            fitness = float(outcome.fitness)
+            self.worst_fitness = fitness if self.worst_fitness is None else min(self.worst_fitness, fitness)
+            if fitness > self.best_fitness:
+                self.best, self.best_fitness = outcome, fitness
+            record = CandidateRecord(self.iteration, index, schedule_to_dicts(schedule), fitness, outcome.violations,
+                                     None, outcome.stats.status, outcome.stats.iterations, outcome.stats.solve_time_s,
+                                     outcome.violated_groups)
+        else:
+            reason = outcome.reason if isinstance(outcome, EvalFailure) else f"error: unexpected {outcome!r}"
+            record = CandidateRecord(self.iteration, index, schedule_to_dicts(schedule), float("nan"), None, reason,
+                                     None, None, None, {})
+        self.candidates.append(record)
+        return record
+
+    def _failure_fitness(self) -> float:
+        # Never NaN: below the worst fitness seen so far (or below any plausible score if none yet).
+        base = self.worst_fitness if self.worst_fitness is not None else self.search.violation_penalty * 1e6
+        return base - self.search.failure_penalty
+
+    def _evaluate(self, schedules: list[ContactSchedule]) -> list[CandidateRecord]:
+        records: dict[int, CandidateRecord] = {}
+
+        def on_result(index: int, outcome: object) -> None:
+            if isinstance(outcome, EvalFailure) and outcome.reason == "cancelled":
+                return  # not evaluated: it must not count as a scored candidate
+            records[index] = self._record(index, schedules[index], outcome)
+            self._report(records[index])
+
+        self.executor.evaluate(evaluate_candidate, [self._payload(s) for s in schedules], on_result=on_result,
+                               should_stop=lambda: self._stop_requested() or bool(self.best and self.best.feasible))
+        return [records.get(i) for i in range(len(schedules))]
+
+    def run(self) -> PlanResult:
+        s = self.search
+        ee = self.robot.ee_names
+        codes = usable_codes(s.allowed_codes, ee, self.request.environment)
+        if not codes:
+            raise PlanningError(ErrorCode.INVALID_REQUEST, f"none of the allowed contact codes {list(s.allowed_codes)} "
+                                "can be realised: some end-effector in each has no surface it may touch")
+        if s.free_phases == 0:
+            self.iteration = 1
+            self._evaluate([self.leading + self.trailing])
+            self.best_per_iteration.append(self.best.violations if self.best else -1)
+        else:
+            cem = CemMD(CemParameters(
+                n_categories=2 ** len(ee), population_size=s.population_size, elites=s.elites,
+                max_iterations=s.max_iterations, initial_mean=s.initial_log_duration, initial_sigma=s.initial_sigma,
+                lower=s.log_duration_bounds[0], upper=s.log_duration_bounds[1],
+                allowed_categories=[codes] * s.free_phases, min_prob=s.min_prob, sigma_min=s.sigma_min,
+                variance_update=s.variance_update), s.free_phases, np.random.default_rng(self.seed))
+            for iteration in range(1, s.max_iterations + 1):
+                if self._stop_requested():
+                    break
+                self.iteration = iteration
+                population = cem.ask()
+                schedules = [decode_member(population.discrete[m], population.continuous[m], ee, self.leading,
+                                           self.trailing) for m in range(len(population))]
+                records = self._evaluate(schedules)
+                self.best_per_iteration.append(self.best.violations if self.best else -1)
+                if self.best and self.best.feasible:
+                    break
+                if any(r is None for r in records):
+                    break  # stopped part-way: the population was not fully scored
+                fitness = [r.fitness if r.violations is not None else self._failure_fitness() for r in records]
+                cem.tell(Population(population.discrete, population.continuous), np.array(fitness))
+                self._report()
+        polish = self._polish()
+        return self._result(polish)
+
+    def _polish(self) -> dict | None:
+        """Re-solve the best candidate from its own solution with a larger budget; keep it if not worse."""
+        if self.best is None or not self.search.polish or self.stop_reason is ErrorCode.CANCELLED:
+            return None
+        budget = self.scenario.trajopt.polish_iterations
+        payload = self._payload(self.best.trajectory.schedule, budget, self.best.warm_start)
+        outcome = self.executor.evaluate(evaluate_candidate, [payload])[0]
+        if not isinstance(outcome, TrajOptResult):
+            return {"failure": getattr(outcome, "reason", repr(outcome))}
+        info = {"violations_before": self.best.violations, "violations_after": outcome.violations,
+                "iterations": outcome.stats.iterations, "status": outcome.stats.status,
+                "solve_time_s": outcome.stats.solve_time_s}
+        if outcome.violations <= self.best.violations:
+            self.best = outcome
+        return info
+
+    def _result(self, polish: dict | None) -> PlanResult:
+        from .verify import physics_check  # Pinocchio-only re-check of the returned trajectory
+
+        best = self.best
+        feasible = bool(best and best.feasible)
+        if feasible:
+            code, message = ErrorCode.SUCCESS, "feasible plan found"
+        elif self.stop_reason is not None:
+            code = self.stop_reason
+            message = ("cancelled" if code is ErrorCode.CANCELLED else
+                       f"time limit of {self.search.time_limit} s reached") + "; returning the best plan so far"
+        elif best is None:
+            code, message = ErrorCode.NO_FEASIBLE_PLAN, "every candidate evaluation failed"
+        else:
+            code = ErrorCode.NO_FEASIBLE_PLAN
+            message = (f"no feasible plan within {self.iteration} CEM iterations; best has {best.violations} "
+                       f"violated constraints ({best.violated_groups})")
+        physics = physics_check(self.robot, self.request.environment, best.trajectory) if best else None
+        return PlanResult(
+            plan_id=self.request.plan_id, code=code, message=message, feasible=feasible,
+            violations=best.violations if best else -1, trajectory=best.trajectory if best else None,
+            schedule=schedule_to_dicts(best.trajectory.schedule) if best else [],
+            planning_time=time.monotonic() - self.start, cem_iterations=self.iteration,
+            evaluations=len(self.candidates), best_violations_per_iteration=self.best_per_iteration,
+            candidates=self.candidates, physics=physics, seed=self.seed, scenario=self.scenario.name, polish=polish)

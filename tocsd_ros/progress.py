@@ -1,0 +1,41 @@
+"""Live progress display for terminal runs (rich), fed by the planner's progress callback."""
+from __future__ import annotations
+
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from tocsd_ros.core.params import SearchSettings
+from tocsd_ros.core.planner import Progress as PlanProgress
+
+
+class ProgressDisplay:
+    """One bar over all candidate evaluations of a plan, plus a line per evaluated candidate."""
+
+    def __init__(self, search: SearchSettings, enabled: bool = True) -> None:
+        self.enabled = enabled
+        self.console = Console(stderr=True)
+        self.total = search.population_size * search.max_iterations
+        self.bar = Progress(TextColumn("[bold]CEM it {task.fields[iteration]}"), BarColumn(),
+                            TextColumn("{task.completed}/{task.total} candidates"),
+                            TextColumn("best violations: {task.fields[best]}"), TimeElapsedColumn(),
+                            console=self.console, disable=not enabled)
+        self.task = self.bar.add_task("plan", total=self.total, iteration=0, best="-")
+
+    def __enter__(self) -> "ProgressDisplay":
+        self.bar.__enter__()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.bar.__exit__(*exc)
+
+    def update(self, progress: PlanProgress) -> None:
+        best = progress.best_violations if progress.best_violations >= 0 else "-"
+        self.bar.update(self.task, completed=progress.evaluated, iteration=progress.iteration, best=best)
+        c = progress.last_candidate
+        if c is not None and self.enabled:
+            outcome = f"{c.violations} violations" if c.violations is not None else f"failed ({c.failure})"
+            timing = f", {c.solver_iterations} it, {c.solve_time_s:.1f} s" if c.solve_time_s is not None else ""
+            self.console.log(f"it {c.iteration} cand {c.index}: {outcome}{timing}; "
+                             f"phases {len(c.schedule)}")

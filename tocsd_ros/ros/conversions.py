@@ -1,0 +1,213 @@
+"""tocsd_msgs <-> core conversions and request validation (no planning logic here).
+
+Request semantics (also in the README):
+
+* ``robot`` "" = the node's ``default_robot``; an unknown name -> UNKNOWN_ROBOT.
+* ``environment.preset`` names both the surface preset and the scenario of the same name in
+  ``config/scenarios`` (fixed phases, search settings); "" = custom surfaces only, with the
+  ``custom`` scenario. ``environment.surfaces`` are added to the preset's. Unknown preset ->
+  UNKNOWN_ENVIRONMENT.
+* ``goal``: always used, except when entirely default (zero displacement and
+  ``constrain_full_posture`` false): then the scenario's goal is used.
+* ``options``: a zero (or false) field = the node's default option (parameter), whose zero means the
+  scenario's value. When ``elites`` is defaulted it is capped at the population size; an explicit
+  ``elites`` above it is INVALID_REQUEST.
+"""
+from __future__ import annotations
+
+import array
+import dataclasses
+import importlib
+import math
+import re
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..core.environment import Environment, known_presets, make_environment, make_surface
+from ..core.errors import ErrorCode, PlanningError
+from ..core.params import TaskGoal, load_scenario, validate_goal
+from ..core.planner import PlanRequest, PlanResult, Progress
+from ..core.result import Trajectory
+from ..core.robot import known_robots, load_robot
+from ..io import recording
+
+CUSTOM_SCENARIO = "custom"
+MAX_WORKERS = 256
+MAX_DISPLACEMENT_M = 20.0
+# PlannerOptions field -> (scenario section, key); `workers`/`seed`/`time_limit` are handled apart.
+OPTION_FIELDS = {"population_size": ("search", "population_size"), "elites": ("search", "elites"),
+                 "max_iterations": ("search", "max_iterations"), "free_phases": ("search", "free_phases"),
+                 "max_solver_iterations": ("trajopt", "max_solver_iterations")}
+
+
+# ---------------------------------------------------------------------------------------------
+# generic message <-> dict
+# ---------------------------------------------------------------------------------------------
+def msg_to_dict(msg: Any) -> Any:
+    """A ROS message as plain Python values (dicts, lists, bool/int/float/str), recursively."""
+    if hasattr(msg, "get_fields_and_field_types"):
+        return {name: msg_to_dict(getattr(msg, name)) for name in msg.get_fields_and_field_types()}
+    if isinstance(msg, (np.ndarray, array.array)):
+        return msg.tolist()
+    if isinstance(msg, np.generic):
+        return msg.item()
+    if isinstance(msg, (list, tuple)):
+        return [msg_to_dict(x) for x in msg]
+    return msg
+
+
+def _message_class(type_name: str) -> type | None:
+    """The Python class of a field type like ``sequence<trajectory_msgs/JointTrajectoryPoint, 4>``."""
+    base = re.sub(r"^sequence<(.*?)(,\s*\d+)?>$", r"\1", type_name)
+    base = re.sub(r"\[\d*\]$", "", base)
+    if "/" not in base:
+        return None
+    pkg, name = base.split("/")[0], base.split("/")[-1]
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+def dict_to_msg(cls: type, values: Mapping[str, Any]) -> Any:
+    """Fill an instance of ``cls`` from a (possibly partial) dict; unknown keys are an error."""
+    msg = cls()
+    types = cls.get_fields_and_field_types()
+    for name, value in values.items():
+        if name not in types:
+            raise KeyError(f"{cls.__name__} has no field {name!r}; fields: {list(types)}")
+        nested = _message_class(types[name])
+        if nested is None:
+            setattr(msg, name, value)
+        elif isinstance(value, Mapping):
+            setattr(msg, name, dict_to_msg(nested, value))
+        else:
+            setattr(msg, name, [dict_to_msg(nested, v) for v in value])
+    return msg
+
+
+# ---------------------------------------------------------------------------------------------
+# core -> messages
+# ---------------------------------------------------------------------------------------------
+def joint_trajectory_msg(traj: Trajectory, stamp_ns: int = 0) -> Any:
+    from trajectory_msgs.msg import JointTrajectory
+
+    return dict_to_msg(JointTrajectory, recording.joint_trajectory_dict(traj, stamp_ns))
+
+
+def base_trajectory_msg(traj: Trajectory, stamp_ns: int = 0) -> Any:
+    from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+    return dict_to_msg(MultiDOFJointTrajectory, recording.base_trajectory_dict(traj, stamp_ns))
+
+
+def contact_phases_msg(schedule: list[dict]) -> list:
+    from tocsd_msgs.msg import ContactPhase
+
+    return [dict_to_msg(ContactPhase, d) for d in recording.contact_phase_dicts(schedule)]
+
+
+def contact_sequence_msg(plan_id: str, schedule: list[dict], stamp_ns: int = 0) -> Any:
+    from tocsd_msgs.msg import ContactSequence
+
+    return dict_to_msg(ContactSequence, recording.contact_sequence_dict(plan_id, schedule, stamp_ns))
+
+
+def progress_msg(progress: Progress) -> Any:
+    from tocsd_msgs.msg import PlanProgress
+
+    return dict_to_msg(PlanProgress, recording.progress_dict(progress))
+
+
+def fill_response(response: Any, result: PlanResult | None, code: ErrorCode, message: str, plan_id: str = "",
+                  recording_path: str = "", stamp_ns: int = 0) -> Any:
+    """Set the PlanMotion response (or action result) fields in place; returns it."""
+    filled = dict_to_msg(type(response), recording.response_dict(result, code, message, plan_id, recording_path,
+                                                                 stamp_ns))
+    for name in type(response).get_fields_and_field_types():
+        setattr(response, name, getattr(filled, name))
+    return response
+
+
+# ---------------------------------------------------------------------------------------------
+# request -> core (validation before any work)
+# ---------------------------------------------------------------------------------------------
+def _invalid(message: str) -> PlanningError:
+    return PlanningError(ErrorCode.INVALID_REQUEST, message)
+
+
+def _check_finite(values: Any, path: str) -> None:
+    """Every float anywhere in the request must be finite; the message names the field."""
+    if isinstance(values, dict):
+        for key, value in values.items():
+            _check_finite(value, f"{path}.{key}" if path else key)
+    elif isinstance(values, list):
+        for i, value in enumerate(values):
+            _check_finite(value, f"{path}[{i}]")
+    elif isinstance(values, float) and not math.isfinite(values):
+        raise _invalid(f"{path} = {values}; every number must be finite (no NaN or infinity)")
+
+
+def _vec(v: Mapping[str, float]) -> tuple[float, float, float]:
+    return (float(v["x"]), float(v["y"]), float(v["z"]))
+
+
+def _goal(goal: Mapping[str, Any], default: TaskGoal) -> TaskGoal:
+    displacement = _vec(goal["base_displacement"])
+    if displacement == (0.0, 0.0, 0.0) and not goal["constrain_full_posture"]:
+        return default  # an entirely default goal means "the scenario's goal"
+    result = TaskGoal(displacement, bool(goal["constrain_full_posture"]))
+    validate_goal(result, MAX_DISPLACEMENT_M)
+    return result
+
+
+def _overrides(options: Mapping[str, Any], defaults: Mapping[str, Any], scenario_name: str) -> dict:
+    """Scenario overrides: request option, else the node default, else (0) the scenario's value."""
+    overrides: dict[str, dict] = {"search": {}, "trajopt": {}}
+    explicit_elites = bool(options["elites"])
+    for name, (section, key) in OPTION_FIELDS.items():
+        value = options[name] or defaults.get(name, 0)
+        if value:
+            overrides[section][key] = int(value)
+    time_limit = float(options["time_limit"])
+    if time_limit < 0:
+        raise _invalid(f"options.time_limit = {time_limit}; it must be >= 0 s (0 = the default)")
+    time_limit = time_limit or float(defaults.get("time_limit", 0.0))
+    if time_limit:
+        overrides["search"]["time_limit"] = time_limit
+    if options["workers"] > MAX_WORKERS:
+        raise _invalid(f"options.workers = {options['workers']}; allowed 0 (= the node's pool)..{MAX_WORKERS}")
+    if options["use_seed"]:
+        overrides["search"]["seed"] = int(options["seed"])
+    if not explicit_elites:
+        population = overrides["search"].get("population_size") or load_scenario(scenario_name).search.population_size
+        elites = overrides["search"].get("elites") or load_scenario(scenario_name).search.elites
+        overrides["search"]["elites"] = min(elites, population)
+    return overrides
+
+
+def plan_request_from_msg(request: Any, default_robot: str = "talos",
+                          default_options: Mapping[str, Any] | None = None) -> PlanRequest:
+    """Validate a PlanMotion request (service request or action goal) and build the core request.
+
+    Raises PlanningError (UNKNOWN_ROBOT, UNKNOWN_ENVIRONMENT or INVALID_REQUEST) before any work."""
+    fields = msg_to_dict(request)
+    robot_name = fields["robot"] or default_robot
+    if robot_name not in known_robots():
+        raise PlanningError(ErrorCode.UNKNOWN_ROBOT, f"unknown robot {robot_name!r}; known robots: {known_robots()}")
+    preset = fields["environment"]["preset"]
+    if preset and preset not in known_presets():
+        raise PlanningError(ErrorCode.UNKNOWN_ENVIRONMENT, f"unknown environment preset {preset!r}; known presets: "
+                            f"{known_presets()} (or '' for custom surfaces only)")
+    _check_finite(fields, "")
+    options = fields["options"]
+    if options["elites"] and options["population_size"] and options["elites"] > options["population_size"]:
+        raise _invalid(f"options.elites = {options['elites']} exceeds options.population_size = "
+                       f"{options['population_size']}; allowed 1..population_size")
+    scenario_name = preset or CUSTOM_SCENARIO
+    scenario = load_scenario(scenario_name, _overrides(options, default_options or {}, scenario_name))
+    scenario = dataclasses.replace(scenario, robot=robot_name)
+    robot = load_robot(robot_name)
+    surfaces = [make_surface(s["name"], _vec(s["origin"]), _vec(s["normal"]), _vec(s["axis_u"]), s["half_length_u"],
+                             s["half_length_v"], s["friction"], s["allowed_end_effectors"], robot.ee_names)
+                for s in fields["environment"]["surfaces"]]
+    environment: Environment = make_environment(preset, surfaces, robot.ee_names)
+    return PlanRequest(scenario, environment, _goal(fields["goal"], scenario.goal))
