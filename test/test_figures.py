@@ -84,7 +84,10 @@ def test_friction_margins_only_in_contact(fixture):
     trajectory, environment, _ = fixture
     margins = friction_margins(trajectory, environment)
     assert np.array_equal(np.isfinite(margins), trajectory.contact[:-1])
-    assert np.nanmin(margins) > -5.0  # a feasible plan: inside the cone up to the TO's tolerance
+    k, e = 5, trajectory.end_effectors.index("right_foot")  # single support on the right foot, ground mu 0.8
+    fx, fy, fz = trajectory.forces[k, e]
+    assert margins[k, e] == pytest.approx(0.8 * fz - math.hypot(fx, fy))
+    assert margins[k, e] > 100.0  # carrying the robot
 
 
 def test_every_figure_is_a_non_trivial_png(rendered):
@@ -156,3 +159,17 @@ def test_html_animation_draws_in_headless_chromium(rendered, tmp_path):
         grey = np.asarray(image.convert("L"), float)
     assert grey.std() > MIN_PIXEL_STD
     assert (grey < 80).mean() > 0.02  # the dark robot links were drawn on the canvas
+
+
+def test_render_main_on_a_recording(fixture, tmp_path):
+    """``tocsd render FILE.mcap``: a plan written by recording.write_plan renders with its CEM figure."""
+    from tocsd_ros.core.planner import request_for_scenario
+    from tocsd_ros.io.recording import write_plan
+    from tocsd_ros.io.render import render_main
+
+    plan = _fake_plan(fixture[0])
+    plan.scenario = "flat"
+    recording = write_plan(plan, request_for_scenario("flat"), tmp_path / "rec")
+    assert render_main([str(recording), "--out", str(tmp_path / "out")]) == 0
+    written = sorted(p.name for p in (tmp_path / "out").iterdir())
+    assert written == sorted([f"{n}.png" for n in FIGURES] + ["animation.html"])

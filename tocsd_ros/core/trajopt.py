@@ -10,7 +10,8 @@ a scenario); otherwise an end-effector that stays in contact keeps its surface, 
 to the allowed surface nearest to the end-effector's *reference point* at the phase start. The
 reference point starts at the end-effector's initial position, follows the base's reference motion
 (straight line from start to goal), and is re-anchored onto each assigned surface. Guards (no
-penetration) are active against every allowed surface whose patch covers the reference point.
+penetration) are active against every allowed surface whose patch covers the end-effector's home
+point (its initial position carried along the base's reference line), except where it sticks.
 """
 from __future__ import annotations
 
@@ -121,19 +122,17 @@ def shape_for(robot: RobotModel, environment: Environment, schedule: ContactSche
     return ProblemShape(robot.name, settings.parameterization, intervals_for(schedule, settings), slots)
 
 
-def _base_reference(p0: np.ndarray, displacement: np.ndarray, total: float):
-    return lambda t: p0 + displacement * min(max(t / total, 0.0), 1.0)
-
-
 def assign_surfaces(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
-                    ee_initial: np.ndarray, displacement: np.ndarray) -> tuple[np.ndarray, list]:
-    """Surface index per (phase, end-effector) (-1 = free) and the reference-point function per ee."""
+                    ee_initial: np.ndarray, displacement: np.ndarray) -> np.ndarray:
+    """Surface index per (phase, end-effector), -1 where the end-effector is free."""
     names = robot.ee_names
     total = sum(p.duration for p in schedule)
-    base_ref = _base_reference(np.zeros(3), displacement, total)
+
+    def base_ref(time_s: float) -> np.ndarray:
+        return displacement * min(time_s / total, 1.0)
+
     anchors = [(0.0, ee_initial[i].copy()) for i in range(len(names))]
     assignment = -np.ones((len(schedule), len(names)), dtype=int)
-    reference_log: list[list[tuple[float, np.ndarray]]] = [[a] for a in anchors]
     t = 0.0
     for j, phase in enumerate(schedule):
         for i, name in enumerate(names):
@@ -162,14 +161,8 @@ def assign_surfaces(robot: RobotModel, environment: Environment, schedule: Conta
             assignment[j, i] = chosen
             if j == 0 or assignment[j - 1, i] != chosen:
                 anchors[i] = (t, environment.surfaces[chosen].project(point))
-                reference_log[i].append(anchors[i])
         t += phase.duration
-
-    def reference(i: int, time_s: float) -> np.ndarray:
-        t_anchor, anchor = [a for a in reference_log[i] if a[0] <= time_s][-1]
-        return anchor + base_ref(time_s) - base_ref(t_anchor)
-
-    return assignment, reference
+    return assignment
 
 
 def initial_configuration(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
@@ -204,7 +197,7 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
     displacement = np.asarray(goal.base_displacement, float)
 
     ee_initial = np.array([m.translation for m in robot.frame_placements(robot.reference_q)])
-    assignment, reference = assign_surfaces(robot, environment, schedule, ee_initial, displacement)
+    assignment = assign_surfaces(robot, environment, schedule, ee_initial, displacement)
     q0 = initial_configuration(robot, environment, schedule, assignment)
     shift = q0[0:3] - robot.reference_q[0:3]
     node_surface = assignment[node_phase]  # (K+1, E)
@@ -238,20 +231,26 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
     active_cone = layout.g_cone[in_contact[:-1]]  # (n_active, 5)
     lbg[active_cone[:, 0]], ubg[active_cone[:, 0]] = 0.0, INF
     ubg[active_cone[:, 1:]] = 0.0
-    for k, i in zip(*np.nonzero(in_contact)):
+    # Node 0 is fixed by bounds, and a point that sticks to the previous node is already on its surface:
+    # repeating plane/patch/guard rows there would make the constraint Jacobian rank-deficient.
+    sticking = in_contact[:-1] & in_contact[1:] & (node_surface[:-1] == node_surface[1:])
+    lbg[layout.g_stick[sticking]] = ubg[layout.g_stick[sticking]] = 0.0
+    moving = np.ones_like(in_contact)
+    moving[0] = False
+    moving[1:] &= ~sticking
+    for k, i in zip(*np.nonzero(in_contact & moving)):
         srf = environment.surfaces[node_surface[k, i]]
         rows = layout.g_slot[k, i]
         lbg[rows[0]] = ubg[rows[0]] = 0.0
         lbg[rows[1]], ubg[rows[1]] = -srf.half_length_u, srf.half_length_u
         lbg[rows[2]], ubg[rows[2]] = -srf.half_length_v, srf.half_length_v
-    sticking = in_contact[:-1] & in_contact[1:] & (node_surface[:-1] == node_surface[1:])
-    lbg[layout.g_stick[sticking]] = ubg[layout.g_stick[sticking]] = 0.0
-    for k in range(n_int + 1):
-        for i, name in enumerate(names):
-            ref = reference(i, times[k]) + shift
-            for s in environment.allowed_for(name):
-                if s != node_surface[k, i] and environment.surfaces[s].covers(ref, GUARD_MARGIN):
-                    lbg[layout.g_guard[k, i, s]] = 0.0
+    for k, i in zip(*np.nonzero(moving)):
+        # Guards follow the end-effector's home point (reference posture carried along the base line):
+        # a hand that let go of a rail goes back beside it, not above it.
+        ref = ee_initial[i] + shift + displacement * times[k] / times[-1]
+        for s in environment.allowed_for(names[i]):
+            if s != node_surface[k, i] and environment.surfaces[s].covers(ref, GUARD_MARGIN):
+                lbg[layout.g_guard[k, i, s]] = 0.0
     lbg[layout.g_goal_position] = ubg[layout.g_goal_position] = 0.0
     if goal.constrain_full_posture:
         lbg[layout.g_goal_rotation] = ubg[layout.g_goal_rotation] = 0.0

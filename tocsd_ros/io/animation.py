@@ -77,8 +77,9 @@ def animation_data(trajectory: Trajectory, environment: Environment, robot: Robo
                          "normal": _round(s.normal), "origin": _round(s.origin),
                          "top": _round(surface_quads(s, reach, slab=False).ravel()),
                          "slab": _round(surface_quads(s, reach).ravel())})
-    return {"times": _round(times), "duration": duration, "base": _round(configurations[:, :3]), "meshes": mesh_data, "poses": poses,
-            "segments": segments, "forces": forces, "contacts": contacts, "surfaces": surfaces,
+    return {"times": _round(times), "duration": duration, "base": _round(configurations[:, :3]),
+            "meshes": mesh_data, "poses": poses, "segments": segments, "forces": forces, "contacts": contacts,
+            "surfaces": surfaces,
             "end_effectors": [{"name": n, "color": colors[n]} for n in trajectory.end_effectors],
             "arrow_m_per_kn": ARROW_M_PER_N * 1000, "centre": _round(reach.mean(axis=0)),
             "extent": float(np.ptp(reach, axis=0).max()) + 2.0}
@@ -149,8 +150,8 @@ function basis() {  // right, up, towards-camera unit vectors of the orthographi
 }
 
 function target(f) {  // the camera looks at the robot (follow) or at the middle of the motion
-  if (!document.getElementById("follow").checked) return D.centre;
-  return [D.base[f][0], D.base[f][1], D.centre[2] + 0.3];
+  const c = document.getElementById("follow").checked ? D.base[f] : D.centre;
+  return [c[0], c[1], D.centre[2] + 0.3];  // centre holds feet and base: lift it to mid-body
 }
 
 function posedTriangles(f, out) {
@@ -195,7 +196,8 @@ function draw() {
   const faces = posedTriangles(frame, []);
   for (const s of D.surfaces) {  // the floor under the robot, seen from above, cannot hide it: draw it first
     let lowest = Infinity;
-    for (const f of faces) for (const p of f.pts) lowest = Math.min(lowest, dot(p, s.normal) - dot(s.origin, s.normal));
+    const offset = dot(s.origin, s.normal);
+    for (const f of faces) for (const p of f.pts) lowest = Math.min(lowest, dot(p, s.normal) - offset);
     const color = hexRgb(s.color);
     if (lowest > -0.06 && dot(s.normal, back) > 0) {
       for (const f of quads(s.top, color, 0.35, [])) fill(f, px, "rgba(0,0,0,0.12)");
@@ -279,7 +281,7 @@ window.onmousemove = e => {
 canvas.onwheel = e => { e.preventDefault(); cam.scale *= Math.exp(-e.deltaY * 0.001); draw(); };
 window.onresize = () => { resize(); draw(); };
 document.getElementById("legend").innerHTML = D.end_effectors.map(e =>
-  '<span style="color:' + e.color + '">&#9632; ' + e.name.replace("_", " ") + "</span>").join("") +
+  '<span style="color:' + e.color + '">&#9632; ' + e.name.replace(/_/g, " ") + "</span>").join("") +
   '<span class="hint">force arrows: ' + D.arrow_m_per_kn.toFixed(1) + " m per kN</span>";
 resize();
 draw();  // synchronously, so that a headless load already has a drawn frame

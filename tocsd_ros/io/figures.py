@@ -18,7 +18,7 @@ matplotlib.use("Agg")  # before pyplot: figures are rendered off-screen (CLI, RO
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
-from matplotlib.collections import LineCollection, PolyCollection  # noqa: E402
+from matplotlib.collections import PolyCollection  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
 from ..core.environment import Environment, Surface  # noqa: E402
@@ -206,6 +206,7 @@ def plot_cem(plan: "PlanResult", path: Path) -> Path:
     ax_b.set_ylabel("best violations so far [count]")
     ax_b.set_title("Best candidate per iteration")
     ax_b.xaxis.get_major_locator().set_params(integer=True)
+    ax_b.yaxis.get_major_locator().set_params(integer=True)
     ax_b.grid(alpha=0.3)
     records = plan.candidates
     width = max((c.index for c in records), default=0) + 1

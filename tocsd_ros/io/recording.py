@@ -39,7 +39,8 @@ from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 import numpy as np
-from mcap_ros2.reader import read_ros2_messages
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer
 
 from ..core.environment import Environment, Surface, surface_to_dict
@@ -522,6 +523,8 @@ def environment_json(environment: Environment) -> dict:
 def load_plan(path: str | os.PathLike) -> PlanResult:
     """The PlanResult recorded in a .mcap (from its /tocsd/plan_result topic)."""
     topic = TOPICS["plan_result"][0]
-    for message in read_ros2_messages(str(path), topics=[topic]):
-        return result_from_json(message.ros_msg.data)
+    with open(path, "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _schema, _channel, _message, decoded in reader.iter_decoded_messages(topics=[topic]):
+            return result_from_json(decoded.data)
     raise ValueError(f"{path}: no {topic} message (the plan produced no result, or the file is not a tocsd plan)")

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..core.environment import Environment, known_presets, make_environment, make_surface
 from ..core.errors import ErrorCode, PlanningError
-from ..core.params import TaskGoal, load_scenario, validate_goal
+from ..core.params import SearchSettings, TaskGoal, load_scenario, validate_goal
 from ..core.planner import PlanRequest, PlanResult, Progress
 from ..core.result import Trajectory
 from ..core.robot import known_robots, load_robot
@@ -159,7 +159,7 @@ def _goal(goal: Mapping[str, Any], default: TaskGoal) -> TaskGoal:
     return result
 
 
-def _overrides(options: Mapping[str, Any], defaults: Mapping[str, Any], scenario_name: str) -> dict:
+def _overrides(options: Mapping[str, Any], defaults: Mapping[str, Any], base: SearchSettings) -> dict:
     """Scenario overrides: request option, else the node default, else (0) the scenario's value."""
     overrides: dict[str, dict] = {"search": {}, "trajopt": {}}
     explicit_elites = bool(options["elites"])
@@ -178,8 +178,8 @@ def _overrides(options: Mapping[str, Any], defaults: Mapping[str, Any], scenario
     if options["use_seed"]:
         overrides["search"]["seed"] = int(options["seed"])
     if not explicit_elites:
-        population = overrides["search"].get("population_size") or load_scenario(scenario_name).search.population_size
-        elites = overrides["search"].get("elites") or load_scenario(scenario_name).search.elites
+        population = overrides["search"].get("population_size") or base.population_size
+        elites = overrides["search"].get("elites") or base.elites
         overrides["search"]["elites"] = min(elites, population)
     return overrides
 
@@ -203,7 +203,8 @@ def plan_request_from_msg(request: Any, default_robot: str = "talos",
         raise _invalid(f"options.elites = {options['elites']} exceeds options.population_size = "
                        f"{options['population_size']}; allowed 1..population_size")
     scenario_name = preset or CUSTOM_SCENARIO
-    scenario = load_scenario(scenario_name, _overrides(options, default_options or {}, scenario_name))
+    base = load_scenario(scenario_name).search
+    scenario = load_scenario(scenario_name, _overrides(options, default_options or {}, base))
     scenario = dataclasses.replace(scenario, robot=robot_name)
     robot = load_robot(robot_name)
     surfaces = [make_surface(s["name"], _vec(s["origin"]), _vec(s["normal"]), _vec(s["axis_u"]), s["half_length_u"],

@@ -173,7 +173,7 @@ class PlannerNode(Node):
             self.get_logger().error(f"validation failed unexpectedly: {exc}\n{traceback.format_exc()}")
             return conversions.fill_response(response, None, ErrorCode.INTERNAL_ERROR, f"validation error: {exc}")
 
-        give_up = lambda: cancelled() or self._stopping.is_set()  # noqa: E731
+        give_up = lambda: cancelled() or self._shutting_down()  # noqa: E731
         refused = self.slot.acquire(give_up)
         if refused is not None:
             message = ("busy: another plan is running (queue_policy=reject)" if self.slot.policy == "reject"
@@ -203,7 +203,7 @@ class PlannerNode(Node):
             msg = conversions.progress_msg(progress)
             self._publish(self.progress_pub, msg)
             if feedback is not None:
-                feedback(msg)
+                self._send(lambda: feedback(msg))
             recorder.progress(progress)
 
         result: PlanResult | None = None
@@ -233,13 +233,22 @@ class PlannerNode(Node):
                                f"{result.planning_time if result else 0.0:.1f} s; recorded to {path or '-'}")
         return response
 
+    def _shutting_down(self) -> bool:
+        # The signal handler shuts the context down before main() gets to shutdown(): check both.
+        return self._stopping.is_set() or not self.context.ok()
+
     def _publish(self, publisher: Any, msg: Any) -> None:
+        self._send(lambda: publisher.publish(msg))
+
+    def _send(self, send: Callable[[], None]) -> None:
+        """Publish unless shutting down: a plan winding up after Ctrl-C/SIGTERM has nobody to tell."""
+        if self._shutting_down():
+            return
         try:
-            publisher.publish(msg)
-        except Exception as exc:  # e.g. the context is already shut down while a plan winds up
-            if not self._stopping.is_set():
+            send()
+        except Exception:
+            if not self._shutting_down():  # lost the race with the signal handler: fine, else a real error
                 raise
-            self.get_logger().debug(f"not published during shutdown: {exc}")
 
     def shutdown(self) -> None:
         """Stop a running plan (between candidates), then close the worker pool."""
