@@ -63,7 +63,7 @@ $(STAMP_DEPS): $(LOCK) | $(STAMP_VENV)
 	$(PY) -m pip install --quiet "$$(grep -E '^pip==' $(LOCK))"
 	$(PY) -m pip install --quiet -r $(LOCK)
 	@echo ">> rewriting /opt/python/cp311-cp311 paths in $(VENV)/share/**/*.cmake"
-	$(PY) scripts/fix_cmake_prefix.py $(VENV_ABS)
+	$(PY) tocsd_ros/devtools/fix_cmake_prefix.py $(VENV_ABS)
 	rm -f $(VENV_ABS)/.stamp-deps-*
 	touch $@
 
@@ -99,7 +99,7 @@ test: setup
 	$(ROS_ENV) OMP_NUM_THREADS=1 $(PY) -m pytest -q $(PYTEST_ARGS)
 
 lock:
-	$(PY) scripts/make_lock.py $(LOCK)
+	$(PY) tocsd_ros/devtools/make_lock.py $(LOCK)
 
 clean-build:
 	rm -rf $(BUILD_DIR)

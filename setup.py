@@ -44,9 +44,9 @@ setup(
     python_requires='>=3.10',
     entry_points={
         'console_scripts': [
-            'planner = tocsd_ros.ros.planner_node:main',
-            'replay = tocsd_ros.ros.replay_node:main',
-            'tocsd = tocsd_ros.cli:main',
+            'planner = tocsd_ros.entry:planner',
+            'replay = tocsd_ros.entry:replay',
+            'tocsd = tocsd_ros.entry:tocsd',
         ],
     },
 )

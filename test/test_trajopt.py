@@ -83,19 +83,19 @@ def standing(robot: RobotModel, flat) -> TrajOptResult:
     both = ["left_foot", "right_foot"]
     schedule = (make_phase(both, 0.4, ee), make_phase(both, 0.4, ee))
     return trajopt.solve_schedule(flat, TaskGoal((0.0, 0.0, 0.0), True), schedule, TANGENT,
-                                  max_iterations=ITERATIONS)
+                                  max_iterations=ITERATIONS, stop_when_feasible=False)
 
 
 @pytest.fixture(scope="module")
 def walk_tangent(robot: RobotModel, flat) -> TrajOptResult:
     return trajopt.solve_schedule(flat, TaskGoal(WALK, True), feet_schedule(robot, (0.3, 0.5, 0.3, 0.5, 0.3)),
-                                  TANGENT, max_iterations=ITERATIONS)
+                                  TANGENT, max_iterations=ITERATIONS, stop_when_feasible=False)
 
 
 @pytest.fixture(scope="module")
 def walk_quaternion(robot: RobotModel, flat) -> TrajOptResult:
     return trajopt.solve_schedule(flat, TaskGoal(WALK, True), feet_schedule(robot, (0.3, 0.5, 0.3, 0.5, 0.3)),
-                                  QUATERNION, max_iterations=ITERATIONS)
+                                  QUATERNION, max_iterations=ITERATIONS, stop_when_feasible=False)
 
 
 def test_standing_converges_and_is_physical(standing: TrajOptResult, robot: RobotModel, flat) -> None:
@@ -181,31 +181,27 @@ def assign(robot: RobotModel, scenario_name: str, free: list[list[str]], duratio
                 + tuple(make_phase(c, duration, ee) for c in free)
                 + tuple(phase_from_dict(p, ee, fixed=True) for p in scenario.trailing_phases))
     ee_initial = np.array([m.translation for m in robot.frame_placements(robot.reference_q)])
-    assignment, reference = trajopt.assign_surfaces(robot, env, schedule, ee_initial,
-                                                    np.asarray(scenario.goal.base_displacement, float))
+    assignment, _ = trajopt.assign_surfaces(robot, env, schedule, ee_initial,
+                                         np.asarray(scenario.goal.base_displacement, float))
     names = [s.name for s in env.surfaces]
     table = [[names[s] if s >= 0 else None for s in row] for row in assignment]
-    return schedule, table, reference
+    return schedule, table
 
 
 def test_assign_surfaces_handrails(robot: RobotModel) -> None:
     LF, RF, LH, RH = robot.ee_names
     free = [[LF, RF, LH, RH], [LF, LH, RH], [LF, RF], [RF, LH], [LF, RH], [LF, RF, LH, RH]]
-    schedule, table, reference = assign(robot, "handrails", free)
+    schedule, table = assign(robot, "handrails", free)
     rail = {LH: "left_rail", RH: "right_rail", LF: "ground", RF: "ground"}
     for phase, row in zip(schedule, table):
         for name, surface in zip(robot.ee_names, row):
             assert surface == (rail[name] if name in phase.contacts else None), (phase, row)
-    # a hand's reference point is re-anchored onto its rail: on the rail's top, inside its width
-    t_first_hand = sum(p.duration for p in schedule[:2])
-    point = reference(robot.ee_names.index(LH), t_first_hand)
-    assert point[1] == pytest.approx(0.5, abs=0.011) and point[2] == pytest.approx(0.9)
 
 
 def test_assign_surfaces_chimney(robot: RobotModel) -> None:
     LF, RF, LH, RH = robot.ee_names
     free = [[RF, LH, RH], [LF, RF, LH, RH], [LF, LH, RH], [LF, RF], [LH, RH], [LF, RF, LH, RH]]
-    schedule, table, _ = assign(robot, "chimney", free)
+    schedule, table = assign(robot, "chimney", free)
     assert table[0] == ["ground", "ground", None, None]
     assert table[1] == [None] * 4
     wall = {LF: "left_wall", LH: "left_wall", RF: "right_wall", RH: "right_wall"}

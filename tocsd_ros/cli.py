@@ -48,10 +48,11 @@ def plan_overrides(args: argparse.Namespace, scenario_goal: tuple[float, float, 
 
 
 def run_plan(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from tocsd_ros.core.params import load_scenario
     from tocsd_ros.core.planner import Planner, request_for_scenario
+    from tocsd_ros.core.robot import load_robot
+    from tocsd_ros.io.recording import write_plan
+    from tocsd_ros.io.render import render_plan, save_trajectory_files
     from tocsd_ros.progress import ProgressDisplay
 
     base = load_scenario(args.scenario)
@@ -68,24 +69,13 @@ def run_plan(args: argparse.Namespace) -> int:
     summary.update(scenario=args.scenario, goal=list(request.goal.base_displacement),
                    machine={"cores": os.cpu_count()})
     if result.trajectory is not None:
-        np.savez_compressed(out / "trajectory.npz", **result.trajectory.to_arrays())
+        save_trajectory_files(result.trajectory, request.environment, out / "trajectory.npz")
         summary["trajectory_file"] = "trajectory.npz"
-    try:
-        from tocsd_ros.io.recording import write_plan
-
-        summary["recording"] = str(write_plan(result, request, out))
-    except ImportError:
-        pass
+    summary["recording"] = str(write_plan(result, request, out))
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
     if not args.no_figures and result.trajectory is not None:
-        try:
-            from tocsd_ros.io.render import render_plan
-        except ImportError:
-            render_plan = None
-        if render_plan is not None:
-            from tocsd_ros.core.robot import load_robot
-
-            render_plan(result, request.environment, load_robot(request.scenario.robot), out)
+        figures = render_plan(result, request.environment, load_robot(request.scenario.robot), out)
+        print(f"figures: {', '.join(p.name for p in figures)}")
     print(f"{result.code.name}: {result.message}")
     print(f"feasible={result.feasible} violations={result.violations} wall_time={result.planning_time:.1f}s "
           f"cem_iterations={result.cem_iterations} evaluations={result.evaluations} -> {out / 'summary.json'}")

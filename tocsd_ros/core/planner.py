@@ -47,13 +47,15 @@ class CandidatePayload:
     max_iterations: int
     penalty: float
     warm_start: dict | None = None
+    stop_when_feasible: bool = True  # the search's verdict; the polish lets Ipopt converge
 
 
 def evaluate_candidate(payload: CandidatePayload) -> TrajOptResult:
     """Worker entry point; the built solver stays cached in the worker between calls."""
     return solve_schedule(payload.environment, payload.goal, payload.schedule, payload.settings,
                           robot_name=payload.robot, max_iterations=payload.max_iterations,
-                          warm_start=payload.warm_start, penalty=payload.penalty)
+                          warm_start=payload.warm_start, penalty=payload.penalty,
+                          stop_when_feasible=payload.stop_when_feasible)
 
 
 @dataclass
@@ -203,10 +205,11 @@ class _PlanRun:
             last_candidate=last))
 
     def _payload(self, schedule: ContactSchedule, max_iterations: int | None = None,
-                 warm_start: dict | None = None) -> CandidatePayload:
+                 warm_start: dict | None = None, polish: bool = False) -> CandidatePayload:
         t = self.scenario.trajopt
         return CandidatePayload(self.robot.name, self.request.environment, self.request.goal, schedule, t,
-                                max_iterations or t.max_solver_iterations, self.search.violation_penalty, warm_start)
+                                max_iterations or t.max_solver_iterations, self.search.violation_penalty, warm_start,
+                                stop_when_feasible=not polish)
 
     def _record(self, index: int, schedule: ContactSchedule, outcome: object) -> CandidateRecord:
         if isinstance(outcome, TrajOptResult):
@@ -284,7 +287,7 @@ class _PlanRun:
         if self.best is None or not self.search.polish or self.stop_reason is ErrorCode.CANCELLED:
             return None
         budget = self.scenario.trajopt.polish_iterations
-        payload = self._payload(self.best.trajectory.schedule, budget, self.best.warm_start)
+        payload = self._payload(self.best.trajectory.schedule, budget, self.best.warm_start, polish=True)
         outcome = self.executor.evaluate(evaluate_candidate, [payload])[0]
         if not isinstance(outcome, TrajOptResult):
             return {"failure": getattr(outcome, "reason", repr(outcome))}

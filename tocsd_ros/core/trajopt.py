@@ -26,6 +26,7 @@ import pinocchio as pin
 from . import lie
 from .environment import Environment
 from .errors import ErrorCode, PlanningError
+from .guess import finite_difference_motion, kinematic_guess
 from .params import TaskGoal, TrajOptSettings
 from .result import SolveStats, Trajectory, TrajOptResult
 from .robot import RobotModel, load_robot
@@ -43,19 +44,26 @@ class BuiltProblem:
     shape: ProblemShape
     layout: Layout
     solver: ca.Function
-    limit: "IterationLimit"
+    monitor: IterateMonitor
     build_time_s: float
 
 
-class IterationLimit(ca.Callback):
-    """Ipopt's max_iter is fixed when a solver is built; this callback stops at a per-solve budget."""
+class IterateMonitor(ca.Callback):
+    """Watches Ipopt's iterates: per-solve iteration budget (max_iter is fixed when a solver is built),
+    the iterate with the fewest violations (latest on ties), and an early stop at the first feasible
+    iterate, which is all the search needs to know (the polish step optimises further)."""
 
     def __init__(self, n_x: int, n_g: int, n_p: int) -> None:
         ca.Callback.__init__(self)
-        self.n_x, self.n_g, self.n_p = n_x, n_g, n_p
-        self.budget = 0
+        self.sizes = {"x": n_x, "lam_x": n_x, "g": n_g, "lam_g": n_g, "p": n_p, "lam_p": n_p, "f": 1}
+        self.reset(0, None, 0.0, False)
+        self.construct("iterate_monitor", {})
+
+    def reset(self, budget: int, bounds: dict | None, tolerance: float, stop_when_feasible: bool) -> None:
+        self.budget, self.bounds, self.tolerance = budget, bounds, tolerance
+        self.stop_when_feasible = stop_when_feasible
         self.count = 0
-        self.construct("iteration_limit", {})
+        self.best: dict | None = None
 
     def get_n_in(self) -> int:
         return ca.nlpsol_n_out()
@@ -70,14 +78,18 @@ class IterationLimit(ca.Callback):
         return "ret"
 
     def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        n = {"x": self.n_x, "lam_x": self.n_x, "g": self.n_g, "lam_g": self.n_g, "p": self.n_p,
-             "lam_p": self.n_p, "f": 1}[ca.nlpsol_out(i)]
-        return ca.Sparsity.dense(n, 1)
+        return ca.Sparsity.dense(self.sizes[ca.nlpsol_out(i)], 1)
 
     def eval(self, arg: list) -> list:
         self.count += 1
+        values = {name: np.asarray(arg[i]).ravel() for i, name in enumerate(ca.nlpsol_out()) if name != "lam_p"}
+        x_mask, g_mask = count_violations(values["x"], values["g"], self.bounds, self.tolerance)
+        violations = int(np.count_nonzero(x_mask) + np.count_nonzero(g_mask))
+        if self.best is None or violations <= self.best["violations"]:
+            self.best = {**values, "violations": violations, "iteration": self.count - 1}
         # Ipopt calls back once at iteration 0, so `count - 1` iterations have been taken.
-        return [1 if self.count - 1 >= self.budget else 0]
+        done = self.count - 1 >= self.budget or (self.stop_when_feasible and violations == 0)
+        return [1 if done else 0]
 
 
 _CACHE: dict[ProblemShape, BuiltProblem] = {}
@@ -91,11 +103,11 @@ def get_problem(robot: RobotModel, shape: ProblemShape, settings: TrajOptSetting
         return cached
     start = time.perf_counter()
     nlp, derivatives, layout = build_nlp(robot, shape, compile_functions if settings.compile_derivatives else None)
-    limit = IterationLimit(layout.n_x, layout.n_g, layout.n_p)
+    monitor = IterateMonitor(layout.n_x, layout.n_g, layout.n_p)
     options = {
         "print_time": False,
         "calc_lam_p": False,  # needs derivatives of the compiled functions we do not provide
-        "iteration_callback": limit,
+        "iteration_callback": monitor,
         **derivatives,
         "ipopt": {
             "print_level": 0, "sb": "yes", "linear_solver": settings.linear_solver,
@@ -104,7 +116,7 @@ def get_problem(robot: RobotModel, shape: ProblemShape, settings: TrajOptSetting
         },
     }
     solver = ca.nlpsol("trajopt", "ipopt", nlp, options)
-    built = BuiltProblem(shape, layout, solver, limit, time.perf_counter() - start)
+    built = BuiltProblem(shape, layout, solver, monitor, time.perf_counter() - start)
     _CACHE[shape] = built
     return built
 
@@ -123,8 +135,9 @@ def shape_for(robot: RobotModel, environment: Environment, schedule: ContactSche
 
 
 def assign_surfaces(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
-                    ee_initial: np.ndarray, displacement: np.ndarray) -> np.ndarray:
-    """Surface index per (phase, end-effector), -1 where the end-effector is free."""
+                    ee_initial: np.ndarray, displacement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Surface index per (phase, end-effector) (-1 where free) and the contact point aimed at
+    (the reference point projected onto the surface; NaN where free), for the initial guess."""
     names = robot.ee_names
     total = sum(p.duration for p in schedule)
 
@@ -133,6 +146,7 @@ def assign_surfaces(robot: RobotModel, environment: Environment, schedule: Conta
 
     anchors = [(0.0, ee_initial[i].copy()) for i in range(len(names))]
     assignment = -np.ones((len(schedule), len(names)), dtype=int)
+    targets = np.full((len(schedule), len(names), 3), np.nan)
     t = 0.0
     for j, phase in enumerate(schedule):
         for i, name in enumerate(names):
@@ -161,8 +175,9 @@ def assign_surfaces(robot: RobotModel, environment: Environment, schedule: Conta
             assignment[j, i] = chosen
             if j == 0 or assignment[j - 1, i] != chosen:
                 anchors[i] = (t, environment.surfaces[chosen].project(point))
+            targets[j, i] = anchors[i][1]
         t += phase.duration
-    return assignment
+    return assignment, targets
 
 
 def initial_configuration(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
@@ -197,7 +212,7 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
     displacement = np.asarray(goal.base_displacement, float)
 
     ee_initial = np.array([m.translation for m in robot.frame_placements(robot.reference_q)])
-    assignment = assign_surfaces(robot, environment, schedule, ee_initial, displacement)
+    assignment, targets = assign_surfaces(robot, environment, schedule, ee_initial, displacement)
     q0 = initial_configuration(robot, environment, schedule, assignment)
     shift = q0[0:3] - robot.reference_q[0:3]
     node_surface = assignment[node_phase]  # (K+1, E)
@@ -273,7 +288,14 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
         x0 = np.clip(warm_start["x"], lbx, ubx)
         lam_x0, lam_g0 = warm_start.get("lam_x"), warm_start.get("lam_g")
     else:
-        x0 = initial_guess(robot, environment, layout, par, q0, R0, displacement, times, node_surface)
+        q_final = None
+        if goal.constrain_full_posture:
+            q_final = q0.copy()
+            q_final[0:3] += displacement
+        phase_starts = np.concatenate([[0], np.cumsum(shape.intervals_per_phase)[:-1]]).tolist()
+        base_line = q0[0:3] + np.outer(times / times[-1], displacement)
+        configurations = kinematic_guess(robot, q0, times, phase_starts, base_line, targets, q_final)
+        x0 = initial_guess(robot, environment, layout, par, configurations, times, node_surface)
         lam_x0 = lam_g0 = None
     args = {"x0": x0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
     if lam_x0 is not None and lam_g0 is not None:
@@ -281,23 +303,25 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
     return {"args": args, "times": times, "node_surface": node_surface, "q0": q0}
 
 
-def initial_guess(robot: RobotModel, environment: Environment, layout: Layout, par: str, q0: np.ndarray,
-                  R0: np.ndarray, displacement: np.ndarray, times: np.ndarray,
-                  node_surface: np.ndarray) -> np.ndarray:
-    """Base on a straight line to the goal at constant speed, reference joints, weight shared by contacts."""
+def initial_guess(robot: RobotModel, environment: Environment, layout: Layout, par: str,
+                  configurations: np.ndarray, times: np.ndarray, node_surface: np.ndarray) -> np.ndarray:
+    """Variables from guessed configurations; the weight is shared by the contacts of each node, with
+    enough normal force to sit inside each friction cone (walls carry weight by friction)."""
     x0 = np.zeros(layout.n_x)
-    total = times[-1]
-    for k, t in enumerate(times):
-        position = q0[0:3] + displacement * t / total
-        x0[layout.base[k]] = lie.xi_from_pose(R0, position) if par == "tangent" else np.concatenate(
-            [position, q0[3:7]])
-        x0[layout.joints[k]] = q0[7:]
-        if 0 < k < len(times) - 1:
-            x0[layout.velocity[k, 0:3]] = R0.T @ displacement / total
+    velocity, acceleration = finite_difference_motion(robot, configurations, times)
+    for k, q in enumerate(configurations):
+        rotation = pin.Quaternion(q[3:7]).toRotationMatrix()
+        x0[layout.base[k]] = lie.xi_from_pose(rotation, q[0:3]) if par == "tangent" else q[0:7]
+        x0[layout.joints[k]] = q[7:]
+        x0[layout.velocity[k]] = velocity[k]
+    x0[layout.acceleration] = acceleration
+    up = np.array([0.0, 0.0, 1.0])
     for k in range(len(times) - 1):
         active = np.nonzero(node_surface[k] >= 0)[0]
         for i in active:
-            x0[layout.force[k, i]] = environment.surfaces[node_surface[k, i]].normal / len(active)
+            srf = environment.surfaces[node_surface[k, i]]
+            tangential = np.linalg.norm(up - (up @ srf.normal) * srf.normal)
+            x0[layout.force[k, i]] = (up + srf.normal * 1.2 * tangential / srf.friction) / len(active)
     return x0
 
 
@@ -339,8 +363,12 @@ def extract_trajectory(robot: RobotModel, environment: Environment, schedule: Co
 
 def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSchedule,
                    settings: TrajOptSettings, robot_name: str = "talos", max_iterations: int | None = None,
-                   warm_start: dict | None = None, penalty: float = -10.0) -> TrajOptResult:
-    """Run the TO on one schedule with an iteration budget; fitness = penalty x violations."""
+                   warm_start: dict | None = None, penalty: float = -10.0,
+                   stop_when_feasible: bool = True) -> TrajOptResult:
+    """Run the TO on one schedule with an iteration budget; fitness = penalty x violations.
+
+    By default the solve stops at the first feasible iterate (the search's verdict); pass
+    ``stop_when_feasible=False`` to let Ipopt converge (polishing, tests of optimality)."""
     robot = load_robot(robot_name)
     shape = shape_for(robot, environment, schedule, settings)
     fresh = shape not in _CACHE
@@ -349,19 +377,28 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     setup = setup_candidate(robot, environment, goal, schedule, settings, problem.layout, shape, warm_start)
     setup_time = time.perf_counter() - start
     budget = settings.max_solver_iterations if max_iterations is None else max_iterations
-    problem.limit.budget, problem.limit.count = budget, 0
+    problem.monitor.reset(budget, setup["args"], settings.violation_tolerance, stop_when_feasible)
     start = time.perf_counter()
     sol = problem.solver(**setup["args"])
     solve_time = time.perf_counter() - start
     stats = problem.solver.stats()
+    best = problem.monitor.best
     x, g = np.asarray(sol["x"]).ravel(), np.asarray(sol["g"]).ravel()
+    lam_x, lam_g = np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()
     x_mask, g_mask = count_violations(x, g, setup["args"], settings.violation_tolerance)
     violations = int(np.count_nonzero(x_mask) + np.count_nonzero(g_mask))
+    if best is not None and best["violations"] < violations:  # Ipopt wandered off a better iterate
+        x, g, lam_x, lam_g = best["x"], best["g"], best["lam_x"], best["lam_g"]
+        x_mask, g_mask = count_violations(x, g, setup["args"], settings.violation_tolerance)
+        violations = best["violations"]
     layout = problem.layout
     effort = np.where(np.isfinite(robot.effort_limit[6:]), robot.effort_limit[6:], 1.0)
     tau = np.concatenate([g[layout.g_base_wrench] * robot.mass * robot.gravity, g[layout.g_effort] * effort], axis=1)
     eval_time = sum(v for k, v in stats.items() if k.startswith("t_wall_nlp_"))
-    solve_stats = SolveStats(status=str(stats.get("return_status")), iterations=int(stats.get("iter_count", 0)),
+    status = str(stats.get("return_status"))
+    if status == "User_Requested_Stop" and violations == 0 and stop_when_feasible:
+        status = "Stopped_At_Feasible_Iterate"
+    solve_stats = SolveStats(status=status, iterations=int(stats.get("iter_count", 0)),
                              build_time_s=problem.build_time_s if fresh else 0.0, setup_time_s=setup_time,
                              solve_time_s=solve_time, function_eval_time_s=float(eval_time),
                              variables=layout.n_x, constraints=layout.n_g, nodes=shape.n_intervals + 1)
@@ -370,6 +407,5 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     return TrajOptResult(violations=violations, fitness=penalty * violations,
                          violated_groups=_violated_groups(layout, g_mask, x_mask), stats=solve_stats,
                          trajectory=trajectory,
-                         warm_start={"x": x, "lam_x": np.asarray(sol["lam_x"]).ravel(),
-                                     "lam_g": np.asarray(sol["lam_g"]).ravel()})
+                         warm_start={"x": x, "lam_x": lam_x, "lam_g": lam_g})
 

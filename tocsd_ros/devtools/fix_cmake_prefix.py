@@ -5,7 +5,7 @@ under <prefix>/share name that prefix for the Python and numpy include directori
 which makes CMake fail with "Imported target ... includes non-existent path".
 Rewrites them to the running interpreter's real paths. Idempotent.
 
-Usage: <venv>/bin/python scripts/fix_cmake_prefix.py [<prefix>]   (default: sys.prefix)
+Usage: <venv>/bin/python tocsd_ros/devtools/fix_cmake_prefix.py [<prefix>]   (default: sys.prefix)
 """
 import sys
 import sysconfig

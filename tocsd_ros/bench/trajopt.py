@@ -14,20 +14,19 @@ import statistics
 import sys
 from typing import Callable, Sequence
 
-from .core import trajopt
-from .core.environment import make_environment
-from .core.errors import PlanningError
-from .core.params import PARAMETERIZATIONS, load_scenario
-from .core.robot import load_robot
-from .core.schedule import ContactSchedule, make_phase, phase_from_dict
+from ..core import trajopt
+from ..core.environment import make_environment
+from ..core.errors import PlanningError
+from ..core.params import PARAMETERIZATIONS, load_scenario
+from ..core.robot import load_robot
+from ..core.schedule import ContactSchedule, make_phase, phase_from_dict
 
 LF, RF, LH, RH = "left_foot", "right_foot", "left_hand", "right_hand"
 
 
 def _handrails_free() -> list[tuple[list[str], float]]:
-    """10 phases of alternating single support, hands free (a hand that has touched a rail is kept
-    above it by its guard, which the full final posture, hands at 0.78 m, contradicts)."""
-    return [([RF], 0.5), ([LF], 0.5)] * 5
+    """10 phases: steps with one or both hands on the rails in between."""
+    return [([RF, LH, RH], 0.5), ([LF, RF, LH], 0.4), ([LF, RH], 0.5), ([LF, RF, RH], 0.4), ([RF, LH], 0.5)] * 2
 
 
 def _chimney_free() -> list[tuple[list[str], float]]:
@@ -53,9 +52,11 @@ def bench_record(scenario_name: str, parameterization: str, repeats: int) -> dic
     environment = make_environment(scenario.environment, known_end_effectors=robot.ee_names)
     settings = dataclasses.replace(scenario.trajopt, parameterization=parameterization)
     schedule = bench_schedule(scenario_name, robot.ee_names)
-    first = trajopt.solve_schedule(environment, scenario.goal, schedule, settings, robot_name=scenario.robot)
-    reused = [trajopt.solve_schedule(environment, scenario.goal, schedule, settings, robot_name=scenario.robot)
-              for _ in range(repeats)]
+    # Full solves (no stop at the first feasible iterate): the cost of a candidate that uses its budget.
+    first = trajopt.solve_schedule(environment, scenario.goal, schedule, settings, robot_name=scenario.robot,
+                                   stop_when_feasible=False)
+    reused = [trajopt.solve_schedule(environment, scenario.goal, schedule, settings, robot_name=scenario.robot,
+                                     stop_when_feasible=False) for _ in range(repeats)]
     setup = statistics.median(r.stats.setup_time_s for r in reused)
     solve = statistics.median(r.stats.solve_time_s for r in reused)
     iterations = statistics.median(r.stats.iterations for r in reused)

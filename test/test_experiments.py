@@ -1,0 +1,114 @@
+"""The experiment tooling: `tocsd bench report` on hand-written summaries, and one tiny real run."""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+from tocsd_ros.bench.experiments import bench_experiments, bench_report, experiment_sets
+
+FIXTURE = Path(__file__).parent / "data" / "results_fixture"
+MIN_PNG_BYTES = 10_000  # a rendered figure, not an empty canvas
+
+
+def table_rows(readme: str) -> dict[tuple[str, str], list[str]]:
+    """Cells of the results table, keyed by (set, variant)."""
+    section = readme.split("## Success rate and timing", 1)[1].split("\n## ", 1)[0]
+    rows = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.startswith("| ") and len(cells) > 5 and cells[2].isdigit():
+            rows[(cells[0], cells[1])] = cells
+    return rows
+
+
+def check_report(docs: Path) -> str:
+    readme = (docs / "README.md").read_text()
+    rows = table_rows(readme)
+    assert set(rows) == {("handrails", "–"), ("chimney-low", "–"), ("chimney-high", "–"),
+                         ("ablation", "elites_2"), ("ablation", "elites_4"), ("ablation", "elites_6")}
+    # runs, feasible, all-runs median [IQR], mean, feasible-runs median [IQR], CEM iterations, evaluations,
+    # candidate solve time, solver iterations
+    assert rows[("handrails", "–")][2:11] == ["3", "2/3 (67 %)", "110.0 [100.0, 155.0]", "133.3",
+                                              "100.0 [95.0, 105.0]", "3.0 / 5", "24.0", "2.50", "50.0"]
+    assert rows[("chimney-low", "–")][3:7] == ["1/2 (50 %)", "300.0 [275.0, 325.0]", "300.0", "250.0 [250.0, 250.0]"]
+    assert rows[("chimney-high", "–")][3:7] == ["0/2 (0 %)", "450.0 [425.0, 475.0]", "450.0", "–"]
+    assert rows[("ablation", "elites_4")][3] == "1/2 (50 %)"
+    assert "10/10, mean about 100 s" in rows[("handrails", "–")][11]
+    # targets missed, and by how much
+    assert "misses the paper's 10/10 by 33 percentage points" in readme
+    assert "33.3 s (1.3×) above the paper's ≈100 s" in readme
+    assert "misses the paper's 5/10 by 50 percentage points" in readme
+    # ablation: per-iteration medians (a feasible run keeps 0) and the verdict
+    assert ("| elites_4 | elites 4 of 8 (50 %) | 1/2 (50 %) | 21.0 [20.5, 21.5] | 9.0 [8.5, 9.5] | 3.0 [1.5, 4.5]"
+            in readme)
+    assert "Best: **elites_4**" in readme and "as in the paper" in readme
+    # constraint groups of failed runs' best candidates
+    assert "| handrails | stick | 1/1 | 8.0 |" in readme
+    assert "| chimney-high | stick | 2/2 | 3.5 |" in readme
+    assert "| chimney-high | torque | 1/2 | 1.0 |" in readme
+    assert "Fixture CPU @ 2.0GHz" in readme
+    for name in ("walltime_boxplots.png", "ablation_violations.png"):
+        png = docs / name
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > MIN_PNG_BYTES
+    return readme
+
+
+def test_report_from_results_and_from_committed_runs(tmp_path: Path) -> None:
+    docs = tmp_path / "docs"
+    assert bench_report([str(FIXTURE), "--docs", str(docs)]) == 0
+    first = check_report(docs)
+    copies = sorted(p.relative_to(docs / "runs").as_posix() for p in (docs / "runs").rglob("*.json"))
+    assert len(copies) == 13
+    assert "handrails/seed_3.json" in copies and "ablation/elites_6/seed_2.json" in copies
+    copy = json.loads((docs / "runs" / "handrails" / "seed_3.json").read_text())
+    original = json.loads((FIXTURE / "handrails" / "seed_3" / "summary.json").read_text())
+    assert copy == original  # nothing dropped
+    # The committed layout regenerates the same page, also in place.
+    again = tmp_path / "again"
+    assert bench_report([str(docs / "runs"), "--docs", str(again)]) == 0
+    second = check_report(again)
+    assert second.split("## Success rate", 1)[1] == first.split("## Success rate", 1)[1]
+    assert bench_report([str(docs / "runs"), "--docs", str(docs)]) == 0
+    check_report(docs)
+
+
+def test_report_without_summaries(tmp_path: Path) -> None:
+    assert bench_report([str(tmp_path), "--docs", str(tmp_path / "docs")]) == 1
+
+
+def test_ablation_elites_from_population() -> None:
+    sets = experiment_sets()
+    variants = sets["ablation"].variants
+    assert [v.name for v in variants] == ["elites_2", "elites_4", "elites_6"]
+    assert all(v.overrides["goal"]["base_displacement"][2] == 3.0 for v in variants)
+    assert sets["chimney-low"].variants[0].overrides["goal"]["base_displacement"] == (0.0, 0.0, 1.0)
+
+
+def test_smoke_run_writes_summary_and_resumes(tmp_path: Path) -> None:
+    argv = ["--set", "smoke", "--seeds", "1", "--results", str(tmp_path)]
+    assert bench_experiments(argv) == 0
+    run = tmp_path / "smoke" / "seed_1"
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["experiment"] == "smoke" and summary["variant"] == "" and summary["seed"] == 1
+    required = {"feasible", "violations", "wall_time_s", "cem_iterations", "evaluations", "contact_sequence",
+                "scenario", "best_violations_per_iteration", "physics_check", "candidates", "polish", "goal",
+                "hyperparameters", "machine", "versions", "recording"}
+    assert required <= set(summary)
+    assert summary["hyperparameters"]["search"]["population_size"] == 2
+    assert summary["machine"]["cores"] >= 1 and summary["versions"]["casadi"]
+    assert (run / summary["recording"]).stat().st_size > 0
+    assert summary["candidates"] and "solve_time_s" in summary["candidates"][0]
+    assert not list(run.glob("*.npz")) and not list(run.glob("*.partial"))
+    mtime = (run / "summary.json").stat().st_mtime_ns
+    start = time.monotonic()
+    assert bench_experiments(argv) == 0
+    assert time.monotonic() - start < 5.0  # nothing planned
+    assert (run / "summary.json").stat().st_mtime_ns == mtime
+
+
+def test_unknown_set_is_rejected() -> None:
+    with pytest.raises(SystemExit):
+        bench_experiments(["--set", "nope"])

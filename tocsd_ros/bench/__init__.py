@@ -1,0 +1,22 @@
+"""``tocsd bench``: benchmarks and experiments (scripts that print numbers, never timed tests)."""
+from __future__ import annotations
+
+import sys
+from typing import Callable, Sequence
+
+
+def bench_main(argv: Sequence[str]) -> int:
+    from .pool import bench_pool
+    from .trajopt import bench_trajopt
+
+    commands: dict[str, Callable[[Sequence[str]], int]] = {"trajopt": bench_trajopt, "pool": bench_pool}
+    try:
+        from .experiments import bench_experiments, bench_report
+
+        commands.update(experiments=bench_experiments, report=bench_report)
+    except ImportError:
+        pass
+    if not argv or argv[0] not in commands:
+        print(f"usage: tocsd bench {{{','.join(commands)}}} ...", file=sys.stderr)
+        return 2
+    return commands[argv[0]](list(argv[1:]))
