@@ -145,7 +145,8 @@ def test_physics_check_detects_wrong_forces(walk_tangent: TrajOptResult, robot: 
 def walk_other(robot: RobotModel, flat, walk_tangent: TrajOptResult) -> TrajOptResult:
     """Same shape as ``walk_tangent`` (built solver reused), other durations and swing order."""
     schedule = feet_schedule(robot, (0.25, 0.6, 0.25, 0.6, 0.25), swing_first="right_foot")
-    return trajopt.solve_schedule(flat, TaskGoal(WALK, True), schedule, TANGENT, max_iterations=ITERATIONS)
+    return trajopt.solve_schedule(flat, TaskGoal(WALK, True), schedule, TANGENT, max_iterations=ITERATIONS,
+                                  stop_when_feasible=False)
 
 
 def test_reused_solver(walk_other: TrajOptResult, walk_tangent: TrajOptResult, robot: RobotModel, flat) -> None:

@@ -17,13 +17,14 @@ from typing import Callable
 import numpy as np
 
 from .cem import CemMD, CemParameters, Population
-from .environment import Environment, make_environment
+from .environment import Environment, Surface, make_environment
 from .errors import ErrorCode, PlanningError
-from .params import Scenario, TaskGoal, load_scenario
+from .params import Scenario, TaskGoal, TrajOptSettings, load_scenario
 from .result import PhysicsCheck, TrajOptResult, Trajectory
 from .robot import load_robot
 from .schedule import ContactSchedule, decode_member, phase_from_dict, schedule_to_dicts
 from .trajopt import solve_schedule
+from .verify import physics_check
 from .workers import CandidateExecutor, EvalFailure, make_executor
 
 
@@ -43,7 +44,7 @@ class CandidatePayload:
     environment: Environment
     goal: TaskGoal
     schedule: ContactSchedule
-    settings: object  # TrajOptSettings
+    settings: TrajOptSettings
     max_iterations: int
     penalty: float
     warm_start: dict | None = None
@@ -117,7 +118,7 @@ class PlanResult:
 ProgressCallback = Callable[[Progress], None]
 
 
-def request_for_scenario(name: str, overrides: dict | None = None, extra_surfaces=(),
+def request_for_scenario(name: str, overrides: dict | None = None, extra_surfaces: tuple[Surface, ...] = (),
                          environment: str | None = None) -> PlanRequest:
     """A plan request from a named scenario (CLI, benchmarks, tests)."""
     scenario = load_scenario(name, overrides)
@@ -299,8 +300,6 @@ class _PlanRun:
         return info
 
     def _result(self, polish: dict | None) -> PlanResult:
-        from .verify import physics_check  # Pinocchio-only re-check of the returned trajectory
-
         best = self.best
         feasible = bool(best and best.feasible)
         if feasible:

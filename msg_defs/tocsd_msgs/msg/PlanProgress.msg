@@ -1,4 +1,4 @@
-# Progress of one planning run, published once per CEM iteration.
+# Progress of one planning run, published after every evaluated candidate (and per CEM iteration).
 string plan_id
 uint32 iteration
 # Candidate schedules evaluated so far.
