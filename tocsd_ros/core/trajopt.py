@@ -180,8 +180,7 @@ def assign_surfaces(robot: RobotModel, environment: Environment, schedule: Conta
     return assignment, targets
 
 
-def initial_configuration(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
-                          assignment: np.ndarray) -> np.ndarray:
+def initial_configuration(robot: RobotModel, environment: Environment, assignment: np.ndarray) -> np.ndarray:
     """Reference posture, moved so the first phase's contacts rest on their surfaces on average."""
     q0 = robot.reference_q.copy()
     placements = robot.frame_placements(q0)
@@ -192,42 +191,47 @@ def initial_configuration(robot: RobotModel, environment: Environment, schedule:
     return q0
 
 
-def _slot_values(environment: Environment, s: int) -> np.ndarray:
-    srf = environment.surfaces[s]
-    return np.concatenate([srf.origin, srf.normal, srf.axis_u, srf.axis_v, [srf.friction]])
+@dataclass
+class CandidateNodes:
+    """What a candidate's schedule means on the NLP's nodes."""
+    times: np.ndarray  # (K+1,)
+    dt: np.ndarray  # (n_phases,) step of each phase
+    node_surface: np.ndarray  # (K+1, E) surface index, -1 = free
+    targets: np.ndarray  # (n_phases, E, 3) contact points aimed at by the initial guess
+    q0: np.ndarray  # initial configuration
+    displacement: np.ndarray  # goal displacement of the base
+    home: np.ndarray  # (K+1, E, 3) end-effector home points (reference posture along the base line)
+
+    @property
+    def in_contact(self) -> np.ndarray:
+        return self.node_surface >= 0
+
+    @property
+    def initial_rotation(self) -> np.ndarray:
+        return pin.Quaternion(self.q0[3:7]).toRotationMatrix()
 
 
-def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal, schedule: ContactSchedule,
-                    settings: TrajOptSettings, layout: Layout, shape: ProblemShape,
-                    warm_start: dict | None = None) -> dict:
-    """Parameters, bounds and initial guess of one candidate, plus what extraction needs."""
-    names, n_ee, nj = robot.ee_names, len(robot.end_effectors), robot.n_joints
-    n_int = shape.n_intervals
-    par = shape.parameterization
-    durations = np.array([p.duration for p in schedule])
-    dt = durations / np.array(shape.intervals_per_phase)
-    node_phase = np.append(layout.interval_phase, len(schedule) - 1)
-    node_dt = dt[layout.interval_phase]
-    times = np.concatenate([[0.0], np.cumsum(node_dt)])
+def candidate_nodes(robot: RobotModel, environment: Environment, goal: TaskGoal, schedule: ContactSchedule,
+                    layout: Layout, shape: ProblemShape) -> CandidateNodes:
+    dt = np.array([p.duration for p in schedule]) / np.array(shape.intervals_per_phase)
+    times = np.concatenate([[0.0], np.cumsum(dt[layout.interval_phase])])
     displacement = np.asarray(goal.base_displacement, float)
-
     ee_initial = np.array([m.translation for m in robot.frame_placements(robot.reference_q)])
     assignment, targets = assign_surfaces(robot, environment, schedule, ee_initial, displacement)
-    q0 = initial_configuration(robot, environment, schedule, assignment)
-    shift = q0[0:3] - robot.reference_q[0:3]
-    node_surface = assignment[node_phase]  # (K+1, E)
-    in_contact = node_surface >= 0
+    q0 = initial_configuration(robot, environment, assignment)
+    home = (ee_initial + q0[0:3] - robot.reference_q[0:3])[None] + (times / times[-1])[:, None, None] * displacement
+    node_surface = assignment[np.append(layout.interval_phase, len(schedule) - 1)]
+    return CandidateNodes(times, dt, node_surface, targets, q0, displacement, home)
 
+
+def variable_bounds(robot: RobotModel, goal: TaskGoal, layout: Layout, parameterization: str,
+                    nodes: CandidateNodes) -> tuple[np.ndarray, np.ndarray]:
+    """Limits, the fixed initial state, the goal posture, zero end velocity, zero force in flight."""
     lbx, ubx = np.full(layout.n_x, -INF), np.full(layout.n_x, INF)
-    lbg, ubg = np.full(layout.n_g, -INF), np.full(layout.n_g, INF)
-    p = np.zeros(layout.n_p)
-
-    # --- bounds on variables
-    R0 = pin.Quaternion(q0[3:7]).toRotationMatrix()
-    base0 = lie.xi_from_pose(R0, q0[0:3]) if par == "tangent" else q0[0:7]
+    q0 = nodes.q0
+    base0 = lie.xi_from_pose(nodes.initial_rotation, q0[0:3]) if parameterization == "tangent" else q0[0:7]
     lbx[layout.base[0]] = ubx[layout.base[0]] = base0
-    j_lo, j_hi = robot.q_lower[7:], robot.q_upper[7:]
-    lbx[layout.joints], ubx[layout.joints] = j_lo, j_hi
+    lbx[layout.joints], ubx[layout.joints] = robot.q_lower[7:], robot.q_upper[7:]
     lbx[layout.joints[0]] = ubx[layout.joints[0]] = q0[7:]
     if goal.constrain_full_posture:
         lbx[layout.joints[-1]] = ubx[layout.joints[-1]] = q0[7:]
@@ -235,10 +239,16 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
     lbx[layout.velocity[:, 6:]], ubx[layout.velocity[:, 6:]] = -v_lim, v_lim
     lbx[layout.velocity[0]] = ubx[layout.velocity[0]] = 0.0
     lbx[layout.velocity[-1]] = ubx[layout.velocity[-1]] = 0.0
-    free_force = ~in_contact[:-1]
+    free_force = ~nodes.in_contact[:-1]
     lbx[layout.force[free_force]] = ubx[layout.force[free_force]] = 0.0
+    return lbx, ubx
 
-    # --- bounds on constraints
+
+def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoal, layout: Layout,
+                      nodes: CandidateNodes) -> tuple[np.ndarray, np.ndarray]:
+    """Which rows a candidate uses (the others get infinite bounds) and their bounds."""
+    lbg, ubg = np.full(layout.n_g, -INF), np.full(layout.n_g, INF)
+    in_contact, node_surface = nodes.in_contact, nodes.node_surface
     lbg[layout.g_integration] = ubg[layout.g_integration] = 0.0
     lbg[layout.g_base_wrench] = ubg[layout.g_base_wrench] = 0.0
     limited = np.isfinite(robot.effort_limit[6:])
@@ -260,50 +270,69 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
         lbg[rows[1]], ubg[rows[1]] = -srf.half_length_u, srf.half_length_u
         lbg[rows[2]], ubg[rows[2]] = -srf.half_length_v, srf.half_length_v
     for k, i in zip(*np.nonzero(moving)):
-        # Guards follow the end-effector's home point (reference posture carried along the base line):
-        # a hand that let go of a rail goes back beside it, not above it.
-        ref = ee_initial[i] + shift + displacement * times[k] / times[-1]
-        for s in environment.allowed_for(names[i]):
-            if s != node_surface[k, i] and environment.surfaces[s].covers(ref, GUARD_MARGIN):
+        # Guards follow the end-effector's home point: a hand that let go of a rail goes back beside it.
+        for s in environment.allowed_for(robot.ee_names[i]):
+            if s != node_surface[k, i] and environment.surfaces[s].covers(nodes.home[k, i], GUARD_MARGIN):
                 lbg[layout.g_guard[k, i, s]] = 0.0
     lbg[layout.g_goal_position] = ubg[layout.g_goal_position] = 0.0
     if goal.constrain_full_posture:
         lbg[layout.g_goal_rotation] = ubg[layout.g_goal_rotation] = 0.0
+    return lbg, ubg
 
-    # --- parameters
-    p[layout.p_dt] = dt
-    default_slot = _slot_values(environment, 0)  # inactive slots get a valid, unused geometry
+
+def _slot_values(environment: Environment, s: int) -> np.ndarray:
+    srf = environment.surfaces[s]
+    return np.concatenate([srf.origin, srf.normal, srf.axis_u, srf.axis_v, [srf.friction]])
+
+
+def parameters(environment: Environment, settings: TrajOptSettings, layout: Layout, shape: ProblemShape,
+               nodes: CandidateNodes) -> np.ndarray:
+    """Phase steps, contact-slot and guard geometry, goal, posture reference, cost weights."""
+    p = np.zeros(layout.n_p)
+    p[layout.p_dt] = nodes.dt
     slot_values = np.array([_slot_values(environment, s) for s in range(len(environment.surfaces))])
-    p[layout.p_slot] = np.where(in_contact[..., None], slot_values[np.maximum(node_surface, 0)], default_slot)
+    # inactive slots get a valid, unused geometry (surface 0)
+    p[layout.p_slot] = slot_values[np.maximum(nodes.node_surface, 0)]
     surface_rows = np.array([np.concatenate([s.origin, s.normal]) for s in environment.surfaces])
-    p[layout.p_surface] = np.vstack([surface_rows, np.tile(surface_rows[:1], (shape.n_surfaces - len(surface_rows), 1))])
-    goal_position = q0[0:3] + displacement
-    p[layout.p_goal] = np.concatenate([goal_position, R0.ravel(order="F")])
-    p[layout.p_reference_joints] = q0[7:]
+    padding = np.tile(surface_rows[:1], (shape.n_surfaces - len(surface_rows), 1))
+    p[layout.p_surface] = np.vstack([surface_rows, padding])
+    goal_position = nodes.q0[0:3] + nodes.displacement
+    p[layout.p_goal] = np.concatenate([goal_position, nodes.initial_rotation.ravel(order="F")])
+    p[layout.p_reference_joints] = nodes.q0[7:]
     p[layout.p_weights] = [settings.weight_acceleration, settings.weight_force, settings.weight_posture,
                            settings.weight_base_velocity]
+    return p
 
-    # --- initial guess
+
+def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal, schedule: ContactSchedule,
+                    settings: TrajOptSettings, layout: Layout, shape: ProblemShape,
+                    warm_start: dict | None = None) -> dict:
+    """Parameters, bounds and initial guess of one candidate, plus what extraction needs."""
+    par = shape.parameterization
+    nodes = candidate_nodes(robot, environment, goal, schedule, layout, shape)
+    lbx, ubx = variable_bounds(robot, goal, layout, par, nodes)
+    lbg, ubg = constraint_bounds(robot, environment, goal, layout, nodes)
+    args = {"p": parameters(environment, settings, layout, shape, nodes), "lbx": lbx, "ubx": ubx,
+            "lbg": lbg, "ubg": ubg}
     if warm_start is not None and warm_start.get("x") is not None and len(warm_start["x"]) == layout.n_x:
-        x0 = np.clip(warm_start["x"], lbx, ubx)
-        lam_x0, lam_g0 = warm_start.get("lam_x"), warm_start.get("lam_g")
+        args["x0"] = np.clip(warm_start["x"], lbx, ubx)
+        if warm_start.get("lam_x") is not None and warm_start.get("lam_g") is not None:
+            args.update(lam_x0=warm_start["lam_x"], lam_g0=warm_start["lam_g"])
     else:
         q_final = None
         if goal.constrain_full_posture:
-            q_final = q0.copy()
-            q_final[0:3] += displacement
+            q_final = nodes.q0.copy()
+            q_final[0:3] += nodes.displacement
         phase_starts = np.concatenate([[0], np.cumsum(shape.intervals_per_phase)[:-1]]).tolist()
-        base_line = q0[0:3] + np.outer(times / times[-1], displacement)
-        configurations = kinematic_guess(robot, q0, times, phase_starts, base_line, targets, q_final)
-        x0 = initial_guess(robot, environment, layout, par, configurations, times, node_surface)
-        lam_x0 = lam_g0 = None
-    args = {"x0": x0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
-    if lam_x0 is not None and lam_g0 is not None:
-        args.update(lam_x0=lam_x0, lam_g0=lam_g0)
-    return {"args": args, "times": times, "node_surface": node_surface, "q0": q0}
+        base_line = nodes.q0[0:3] + np.outer(nodes.times / nodes.times[-1], nodes.displacement)
+        configurations = kinematic_guess(robot, nodes.q0, nodes.times, phase_starts, base_line, nodes.targets,
+                                         q_final)
+        args["x0"] = initial_guess(environment, layout, par, robot, configurations, nodes.times,
+                                   nodes.node_surface)
+    return {"args": args, "times": nodes.times, "node_surface": nodes.node_surface}
 
 
-def initial_guess(robot: RobotModel, environment: Environment, layout: Layout, par: str,
+def initial_guess(environment: Environment, layout: Layout, par: str, robot: RobotModel,
                   configurations: np.ndarray, times: np.ndarray, node_surface: np.ndarray) -> np.ndarray:
     """Variables from guessed configurations; the weight is shared by the contacts of each node, with
     enough normal force to sit inside each friction cone (walls carry weight by friction)."""
