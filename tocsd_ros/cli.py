@@ -4,15 +4,27 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tocsd_ros.core.errors import PlanningError
+
+if TYPE_CHECKING:
+    from tocsd_ros.core.environment import Surface
 
 
 def _plan_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plan", help="plan a scenario and write summary.json, trajectory.npz, plan.mcap, figures")
     p.add_argument("--scenario", default="handrails", help="handrails, chimney, flat or custom")
+    p.add_argument("--surfaces", type=Path, default=None,
+                   help="YAML file with a list `surfaces:` (as in config/environments) added to the scenario's "
+                        "environment; with --scenario custom they are the whole environment")
+    p.add_argument("--goal", type=float, nargs=3, metavar=("DX", "DY", "DZ"), default=None,
+                   help="base displacement (m), replaces the scenario's goal")
+    p.add_argument("--full-posture", action=argparse.BooleanOptionalAction, default=None,
+                   help="end in the initial posture (default: the scenario's choice)")
     p.add_argument("--distance", type=float, help="forward base displacement (m), replaces the scenario's x")
     p.add_argument("--dz", type=float, help="base height change (m), replaces the scenario's z")
     p.add_argument("--seed", type=int, default=None)
@@ -40,10 +52,12 @@ def plan_overrides(args: argparse.Namespace, scenario_goal: tuple[float, float, 
     trajopt = {k: v for k, v in {"max_solver_iterations": args.solver_iterations,
                                  "parameterization": args.parameterization}.items() if v is not None}
     goal: dict = {}
-    if args.distance is not None or args.dz is not None:
-        x, y, z = scenario_goal
+    x, y, z = args.goal if args.goal is not None else scenario_goal
+    if args.goal is not None or args.distance is not None or args.dz is not None:
         goal["base_displacement"] = (x if args.distance is None else args.distance, y,
                                      z if args.dz is None else args.dz)
+    if args.full_posture is not None:
+        goal["constrain_full_posture"] = args.full_posture
     return {"search": search, "trajopt": trajopt, "goal": goal}
 
 
@@ -56,7 +70,8 @@ def run_plan(args: argparse.Namespace) -> int:
     from tocsd_ros.progress import ProgressDisplay
 
     base = load_scenario(args.scenario)
-    request = request_for_scenario(args.scenario, plan_overrides(args, base.goal.base_displacement))
+    request = request_for_scenario(args.scenario, plan_overrides(args, base.goal.base_displacement),
+                                   extra_surfaces=_surfaces_file(args.surfaces, base.robot))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     planner = Planner()
@@ -82,6 +97,26 @@ def run_plan(args: argparse.Namespace) -> int:
     return 0 if result.feasible else 1
 
 
+def _surfaces_file(path: Path | None, robot_name: str) -> tuple["Surface", ...]:
+    if path is None:
+        return ()
+    import yaml
+
+    from tocsd_ros.core.environment import surface_from_dict
+    from tocsd_ros.core.errors import ErrorCode
+    from tocsd_ros.core.robot import load_robot
+
+    try:
+        spec = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"cannot read surfaces file {str(path)!r}: {exc}") from exc
+    if not isinstance(spec, dict) or not isinstance(spec.get("surfaces"), list):
+        raise PlanningError(ErrorCode.INVALID_REQUEST,
+                            f"{str(path)!r} must hold a mapping with a list `surfaces:` (see config/environments)")
+    known = load_robot(robot_name).ee_names
+    return tuple(surface_from_dict(s, known) for s in spec["surfaces"])
+
+
 def _json_default(value: object) -> object:
     import numpy as np
 
@@ -94,6 +129,8 @@ def _json_default(value: object) -> object:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    # SIGTERM unwinds like Ctrl-C, so worker pools and recordings are closed on the way out.
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     parser = argparse.ArgumentParser(prog="tocsd", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     _plan_parser(sub)

@@ -25,13 +25,15 @@ LF, RF, LH, RH = "left_foot", "right_foot", "left_hand", "right_hand"
 
 
 def _handrails_free() -> list[tuple[list[str], float]]:
-    """10 phases: steps with one or both hands on the rails in between."""
-    return [([RF, LH, RH], 0.5), ([LF, RF, LH], 0.4), ([LF, RH], 0.5), ([LF, RF, RH], 0.4), ([RF, LH], 0.5)] * 2
+    """The free phases of the feasible plan found by ``tocsd plan --scenario handrails --seed 1``."""
+    return [([LF, RF], 0.705), ([LF, RF, RH], 0.705), ([LF, RF], 0.705), ([LH, RH], 0.202), ([], 0.705),
+            ([LH, RH], 0.705), ([RF], 0.313), ([LF, LH], 0.705), ([LH], 0.705), ([RF, RH], 0.705)]
 
 
 def _chimney_free() -> list[tuple[list[str], float]]:
-    """8 phases of three contacts, one limb moving up at a time (feet, then hands, twice)."""
-    return [([RF, LH, RH], 0.3), ([LF, LH, RH], 0.3), ([LF, RF, RH], 0.3), ([LF, RF, LH], 0.3)] * 2
+    """The free phases of a feasible chimney plan (dz = 1 m, ``tocsd bench experiments`` seed 3)."""
+    return [([LF, RF], 0.502), ([LH, RH], 0.202), ([RF], 0.502), ([RF, LH, RH], 0.202), ([LF, RH], 0.212),
+            ([LF, RH], 0.268), ([RF, LH, RH], 0.202), ([LF, RF, RH], 0.264)]
 
 
 FREE_PHASES: dict[str, Callable[[], list[tuple[list[str], float]]]] = {

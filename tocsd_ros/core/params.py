@@ -61,6 +61,7 @@ class TrajOptSettings:
     parameterization: str = "tangent"
     max_solver_iterations: int = 50
     polish_iterations: int = 200
+    polish_time_limit_s: float = 20.0  # the polish only improves a feasible plan; bound what it may cost
     nodes_per_free_phase: int = 4
     fixed_phase_dt: float = 0.1  # nominal step of the scenario's fixed phases
     violation_tolerance: float = 1e-5
@@ -71,6 +72,8 @@ class TrajOptSettings:
     weight_posture: float = 1e-2
     weight_base_velocity: float = 1e-3
     linear_solver: str = "mumps"
+    mu_strategy: str = "adaptive"  # Ipopt barrier update: "adaptive" or "monotone"
+    mu_init: float = 0.1
     compile_derivatives: bool = True  # gcc -O1 once per machine (cached); interpreted otherwise
 
 
@@ -151,6 +154,13 @@ def validate_trajopt(t: TrajOptSettings) -> None:
     if not 1 <= t.nodes_per_free_phase <= 50:
         raise PlanningError(ErrorCode.INVALID_REQUEST,
                             f"nodes_per_free_phase = {t.nodes_per_free_phase}; allowed 1..50")
+    if t.mu_strategy not in ("adaptive", "monotone"):
+        raise PlanningError(ErrorCode.INVALID_REQUEST,
+                            f"mu_strategy = {t.mu_strategy!r}; allowed ['adaptive', 'monotone']")
+    if not 0 < _finite(t.mu_init, "mu_init") <= 1e3:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"mu_init = {t.mu_init}; allowed (0, 1000]")
+    if _finite(t.polish_time_limit_s, "polish_time_limit_s") <= 0:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, "polish_time_limit_s must be > 0 s")
     if _finite(t.fixed_phase_dt, "fixed_phase_dt") <= 0:
         raise PlanningError(ErrorCode.INVALID_REQUEST, "fixed_phase_dt must be > 0")
 

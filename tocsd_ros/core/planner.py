@@ -49,6 +49,7 @@ class CandidatePayload:
     penalty: float
     warm_start: dict | None = None
     stop_when_feasible: bool = True  # the search's verdict; the polish lets Ipopt converge
+    time_limit_s: float | None = None
 
 
 def evaluate_candidate(payload: CandidatePayload) -> TrajOptResult:
@@ -56,7 +57,7 @@ def evaluate_candidate(payload: CandidatePayload) -> TrajOptResult:
     return solve_schedule(payload.environment, payload.goal, payload.schedule, payload.settings,
                           robot_name=payload.robot, max_iterations=payload.max_iterations,
                           warm_start=payload.warm_start, penalty=payload.penalty,
-                          stop_when_feasible=payload.stop_when_feasible)
+                          stop_when_feasible=payload.stop_when_feasible, time_limit_s=payload.time_limit_s)
 
 
 @dataclass
@@ -118,13 +119,12 @@ class PlanResult:
 ProgressCallback = Callable[[Progress], None]
 
 
-def request_for_scenario(name: str, overrides: dict | None = None, extra_surfaces: tuple[Surface, ...] = (),
-                         environment: str | None = None) -> PlanRequest:
-    """A plan request from a named scenario (CLI, benchmarks, tests)."""
+def request_for_scenario(name: str, overrides: dict | None = None,
+                         extra_surfaces: tuple[Surface, ...] = ()) -> PlanRequest:
+    """A plan request from a named scenario (CLI, benchmarks, tests); surfaces are added to its preset."""
     scenario = load_scenario(name, overrides)
     robot = load_robot(scenario.robot)
-    env = make_environment(scenario.environment if environment is None else environment, extra_surfaces,
-                           robot.ee_names)
+    env = make_environment(scenario.environment, extra_surfaces, robot.ee_names)
     return PlanRequest(scenario, env, scenario.goal)
 
 
@@ -210,7 +210,8 @@ class _PlanRun:
         t = self.scenario.trajopt
         return CandidatePayload(self.robot.name, self.request.environment, self.request.goal, schedule, t,
                                 max_iterations or t.max_solver_iterations, self.search.violation_penalty, warm_start,
-                                stop_when_feasible=not polish)
+                                stop_when_feasible=not polish,
+                                time_limit_s=t.polish_time_limit_s if polish else None)
 
     def _record(self, index: int, schedule: ContactSchedule, outcome: object) -> CandidateRecord:
         if isinstance(outcome, TrajOptResult):

@@ -51,17 +51,20 @@ class BuiltProblem:
 class IterateMonitor(ca.Callback):
     """Watches Ipopt's iterates: per-solve iteration budget (max_iter is fixed when a solver is built),
     the iterate with the fewest violations (latest on ties), and an early stop at the first feasible
-    iterate, which is all the search needs to know (the polish step optimises further)."""
+    iterate, which is all the search needs to know (the polish step optimises further), and an optional
+    wall-clock limit (a polish that stalls in inertia corrections must not dominate a plan)."""
 
     def __init__(self, n_x: int, n_g: int, n_p: int) -> None:
         ca.Callback.__init__(self)
         self.sizes = {"x": n_x, "lam_x": n_x, "g": n_g, "lam_g": n_g, "p": n_p, "lam_p": n_p, "f": 1}
-        self.reset(0, None, 0.0, False)
+        self.reset(0, None, 0.0, False, None)
         self.construct("iterate_monitor", {})
 
-    def reset(self, budget: int, bounds: dict | None, tolerance: float, stop_when_feasible: bool) -> None:
+    def reset(self, budget: int, bounds: dict | None, tolerance: float, stop_when_feasible: bool,
+              time_limit_s: float | None) -> None:
         self.budget, self.bounds, self.tolerance = budget, bounds, tolerance
         self.stop_when_feasible = stop_when_feasible
+        self.deadline = None if time_limit_s is None else time.monotonic() + time_limit_s
         self.count = 0
         self.best: dict | None = None
 
@@ -88,17 +91,32 @@ class IterateMonitor(ca.Callback):
         if self.best is None or violations <= self.best["violations"]:
             self.best = {**values, "violations": violations, "iteration": self.count - 1}
         # Ipopt calls back once at iteration 0, so `count - 1` iterations have been taken.
-        done = self.count - 1 >= self.budget or (self.stop_when_feasible and violations == 0)
+        done = (self.count - 1 >= self.budget or (self.stop_when_feasible and violations == 0)
+                or (self.deadline is not None and time.monotonic() > self.deadline))
         return [1 if done else 0]
 
 
-_CACHE: dict[ProblemShape, BuiltProblem] = {}
 HARD_MAX_ITER = 3000
 
 
+def solver_options(settings: TrajOptSettings) -> dict:
+    """Ipopt options fixed when a solver is built (part of the cache key)."""
+    return {"print_level": 0, "sb": "yes", "linear_solver": settings.linear_solver,
+            "hessian_approximation": "exact", "max_iter": HARD_MAX_ITER, "tol": 1e-6, "constr_viol_tol": 1e-7,
+            "mu_strategy": settings.mu_strategy, "mu_init": settings.mu_init}
+
+
+_CACHE: dict[tuple, BuiltProblem] = {}
+
+
+def _cache_key(shape: ProblemShape, settings: TrajOptSettings) -> tuple:
+    return shape, tuple(sorted(solver_options(settings).items())), settings.compile_derivatives
+
+
 def get_problem(robot: RobotModel, shape: ProblemShape, settings: TrajOptSettings) -> BuiltProblem:
-    """The built solver for this shape, built on first use in this process."""
-    cached = _CACHE.get(shape)
+    """The built solver for this shape and these solver options, built on first use in this process."""
+    key = _cache_key(shape, settings)
+    cached = _CACHE.get(key)
     if cached is not None:
         return cached
     start = time.perf_counter()
@@ -109,15 +127,11 @@ def get_problem(robot: RobotModel, shape: ProblemShape, settings: TrajOptSetting
         "calc_lam_p": False,  # needs derivatives of the compiled functions we do not provide
         "iteration_callback": monitor,
         **derivatives,
-        "ipopt": {
-            "print_level": 0, "sb": "yes", "linear_solver": settings.linear_solver,
-            "hessian_approximation": "exact", "max_iter": HARD_MAX_ITER,
-            "tol": 1e-6, "constr_viol_tol": 1e-7, "mu_strategy": "adaptive",
-        },
+        "ipopt": solver_options(settings),
     }
     solver = ca.nlpsol("trajopt", "ipopt", nlp, options)
     built = BuiltProblem(shape, layout, solver, monitor, time.perf_counter() - start)
-    _CACHE[shape] = built
+    _CACHE[key] = built
     return built
 
 
@@ -393,20 +407,21 @@ def extract_trajectory(robot: RobotModel, environment: Environment, schedule: Co
 def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSchedule,
                    settings: TrajOptSettings, robot_name: str = "talos", max_iterations: int | None = None,
                    warm_start: dict | None = None, penalty: float = -10.0,
-                   stop_when_feasible: bool = True) -> TrajOptResult:
+                   stop_when_feasible: bool = True, time_limit_s: float | None = None) -> TrajOptResult:
     """Run the TO on one schedule with an iteration budget; fitness = penalty x violations.
 
     By default the solve stops at the first feasible iterate (the search's verdict); pass
-    ``stop_when_feasible=False`` to let Ipopt converge (polishing, tests of optimality)."""
+    ``stop_when_feasible=False`` to let Ipopt converge (polishing, tests of optimality). ``time_limit_s``
+    stops the solve between iterations; the iterate with the fewest violations is returned."""
     robot = load_robot(robot_name)
     shape = shape_for(robot, environment, schedule, settings)
-    fresh = shape not in _CACHE
+    fresh = _cache_key(shape, settings) not in _CACHE
     problem = get_problem(robot, shape, settings)
     start = time.perf_counter()
     setup = setup_candidate(robot, environment, goal, schedule, settings, problem.layout, shape, warm_start)
     setup_time = time.perf_counter() - start
     budget = settings.max_solver_iterations if max_iterations is None else max_iterations
-    problem.monitor.reset(budget, setup["args"], settings.violation_tolerance, stop_when_feasible)
+    problem.monitor.reset(budget, setup["args"], settings.violation_tolerance, stop_when_feasible, time_limit_s)
     start = time.perf_counter()
     sol = problem.solver(**setup["args"])
     solve_time = time.perf_counter() - start

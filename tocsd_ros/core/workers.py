@@ -17,10 +17,12 @@ Not thread-safe: one ``evaluate()`` at a time per executor.
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
 import pickle
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -164,6 +166,7 @@ def _worker_main(
     ("ok", result), ("error", reason, detail). A ``None`` request means exit."""
     # Ctrl-C in the terminal reaches the whole process group; shutdown is the parent's call.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
     if initializer is not None:
         try:
             initializer(*initargs)
@@ -186,6 +189,18 @@ def _worker_main(
             failure = _error(exc)
             data = pickle.dumps(("error", failure.reason, failure.detail))
         conn.send_bytes(data)
+
+
+def _die_with_parent() -> None:
+    """Ask Linux to SIGKILL this worker when its parent dies (a parent killed mid-plan would otherwise
+    leave a worker solving for nobody); elsewhere the closed pipe ends the loop at the next request.
+    Linux fires this when the parent *thread* that started the worker ends, so pools are started and
+    repaired from long-lived threads (main thread, the node's executor threads)."""
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
+        except OSError:
+            pass
 
 
 _ENV_LOCK = threading.Lock()
