@@ -13,33 +13,25 @@ import statistics
 import time
 from typing import Sequence
 
-import numpy as np
-
-from ..core.cem import CemMD, CemParameters
-from ..core.planner import CandidatePayload, evaluate_candidate, request_for_scenario, usable_codes
+from ..core.planner import (CandidatePayload, evaluate_candidate, fixed_phases, make_search, request_for_scenario,
+                            usable_codes)
 from ..core.result import TrajOptResult
 from ..core.robot import load_robot
-from ..core.schedule import decode_member, phase_from_dict
+from ..core.schedule import decode_member
 from ..core.workers import make_executor
 
 
-def first_population(scenario_name: str, seed: int, n: int) -> tuple[list[CandidatePayload], object]:
-    request = request_for_scenario(scenario_name)
+def first_population(scenario_name: str, seed: int, n: int) -> list[CandidatePayload]:
+    """The planner's first ``n`` candidates for this scenario and seed."""
+    request = request_for_scenario(scenario_name, {"search": {"population_size": n, "elites": 1, "seed": seed}})
     s, t = request.scenario.search, request.scenario.trajopt
     robot = load_robot(request.scenario.robot)
     ee = robot.ee_names
-    codes = usable_codes(s.allowed_codes, ee, request.environment)
-    cem = CemMD(CemParameters(n_categories=2 ** len(ee), population_size=n, elites=min(s.elites, n),
-                              initial_mean=s.initial_log_duration, initial_sigma=s.initial_sigma,
-                              lower=s.log_duration_bounds[0], upper=s.log_duration_bounds[1],
-                              allowed_categories=[codes] * s.free_phases, min_prob=s.min_prob),
-                s.free_phases, np.random.default_rng(seed))
-    population = cem.ask()
-    leading = tuple(phase_from_dict(p, ee, fixed=True) for p in request.scenario.leading_phases)
-    trailing = tuple(phase_from_dict(p, ee, fixed=True) for p in request.scenario.trailing_phases)
+    population = make_search(s, len(ee), usable_codes(s.allowed_codes, ee, request.environment), seed).ask()
+    leading, trailing = fixed_phases(request.scenario, ee)
     return [CandidatePayload(robot.name, request.environment, request.goal,
                              decode_member(population.discrete[m], population.continuous[m], ee, leading, trailing),
-                             t, t.max_solver_iterations, s.violation_penalty) for m in range(n)], request
+                             t, t.max_solver_iterations, s.violation_penalty) for m in range(n)]
 
 
 def time_pool(payloads: list[CandidatePayload], workers: int, repeats: int) -> dict:
@@ -64,7 +56,7 @@ def bench_pool(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 2)
     parser.add_argument("--repeats", type=int, default=1)
     args = parser.parse_args(argv)
-    payloads, _ = first_population(args.scenario, args.seed, args.candidates)
+    payloads = first_population(args.scenario, args.seed, args.candidates)
     serial = time_pool(payloads, 1, args.repeats)
     parallel = time_pool(payloads, args.workers, args.repeats)
     efficiency = serial["wall_s"] / (args.workers * parallel["wall_s"])

@@ -19,7 +19,7 @@ import numpy as np
 from .cem import CemMD, CemParameters, Population
 from .environment import Environment, Surface, make_environment
 from .errors import ErrorCode, PlanningError
-from .params import Scenario, TaskGoal, TrajOptSettings, load_scenario
+from .params import Scenario, SearchSettings, TaskGoal, TrajOptSettings, load_scenario
 from .result import PhysicsCheck, TrajOptResult, Trajectory
 from .robot import load_robot
 from .schedule import ContactSchedule, decode_member, phase_from_dict, schedule_to_dicts
@@ -134,6 +134,22 @@ def usable_codes(codes: tuple[int, ...], ee_names: list[str], environment: Envir
     return [c for c in codes if all(reachable[i] for i in range(len(ee_names)) if c >> i & 1)]
 
 
+def fixed_phases(scenario: Scenario, ee_names: list[str]) -> tuple[ContactSchedule, ContactSchedule]:
+    """The scenario's leading and trailing phases around the searched ones."""
+    return (tuple(phase_from_dict(p, ee_names, fixed=True) for p in scenario.leading_phases),
+            tuple(phase_from_dict(p, ee_names, fixed=True) for p in scenario.trailing_phases))
+
+
+def make_search(s: SearchSettings, n_end_effectors: int, codes: list[int], seed: int) -> CemMD:
+    """CEM-MD over ``s.free_phases`` (contact code, log-duration) pairs, as configured."""
+    return CemMD(CemParameters(
+        n_categories=2 ** n_end_effectors, population_size=s.population_size, elites=s.elites,
+        max_iterations=s.max_iterations, initial_mean=s.initial_log_duration, initial_sigma=s.initial_sigma,
+        lower=s.log_duration_bounds[0], upper=s.log_duration_bounds[1], allowed_categories=[codes] * s.free_phases,
+        min_prob=s.min_prob, sigma_min=s.sigma_min, variance_update=s.variance_update),
+        s.free_phases, np.random.default_rng(seed))
+
+
 class Planner:
     """Runs plans; owns (or borrows) a worker pool so built solvers survive between plans."""
 
@@ -174,8 +190,7 @@ class _PlanRun:
         self.start = time.monotonic()
         self.seed = self.search.seed if self.search.seed is not None else int.from_bytes(os.urandom(4), "little")
         ee = self.robot.ee_names
-        self.leading = tuple(phase_from_dict(p, ee, fixed=True) for p in self.scenario.leading_phases)
-        self.trailing = tuple(phase_from_dict(p, ee, fixed=True) for p in self.scenario.trailing_phases)
+        self.leading, self.trailing = fixed_phases(self.scenario, ee)
         self.candidates: list[CandidateRecord] = []
         self.best: TrajOptResult | None = None
         self.best_fitness = -np.inf
@@ -259,12 +274,7 @@ class _PlanRun:
             self._evaluate([self.leading + self.trailing])
             self.best_per_iteration.append(self.best.violations if self.best else -1)
         else:
-            cem = CemMD(CemParameters(
-                n_categories=2 ** len(ee), population_size=s.population_size, elites=s.elites,
-                max_iterations=s.max_iterations, initial_mean=s.initial_log_duration, initial_sigma=s.initial_sigma,
-                lower=s.log_duration_bounds[0], upper=s.log_duration_bounds[1],
-                allowed_categories=[codes] * s.free_phases, min_prob=s.min_prob, sigma_min=s.sigma_min,
-                variance_update=s.variance_update), s.free_phases, np.random.default_rng(self.seed))
+            cem = make_search(s, len(ee), codes, self.seed)
             for iteration in range(1, s.max_iterations + 1):
                 if self._stop_requested():
                     break
