@@ -52,7 +52,7 @@ class SearchSettings:
     workers: int = 0  # 0 = one per CPU core
     executor: str = "process"  # "process", "serial" or "dask"
     scheduler_address: str = ""  # dask scheduler; "" = a LocalCluster on 127.0.0.1
-    candidate_timeout_s: float = 600.0
+    candidate_timeout_s: float = 300.0  # hard limit: the worker is killed and replaced
     polish: bool = True
 
 
@@ -62,6 +62,9 @@ class TrajOptSettings:
     max_solver_iterations: int = 50
     polish_iterations: int = 200
     polish_time_limit_s: float = 20.0  # the polish only improves a feasible plan; bound what it may cost
+    # A candidate whose iterations stall in inertia corrections (seen: 8 s per iteration) is judged on
+    # its least-violated iterate after this long, so one bad sequence cannot hold a plan for minutes.
+    candidate_time_limit_s: float = 60.0
     nodes_per_free_phase: int = 4
     fixed_phase_dt: float = 0.1  # nominal step of the scenario's fixed phases
     violation_tolerance: float = 1e-5
@@ -159,8 +162,9 @@ def validate_trajopt(t: TrajOptSettings) -> None:
                             f"mu_strategy = {t.mu_strategy!r}; allowed ['adaptive', 'monotone']")
     if not 0 < _finite(t.mu_init, "mu_init") <= 1e3:
         raise PlanningError(ErrorCode.INVALID_REQUEST, f"mu_init = {t.mu_init}; allowed (0, 1000]")
-    if _finite(t.polish_time_limit_s, "polish_time_limit_s") <= 0:
-        raise PlanningError(ErrorCode.INVALID_REQUEST, "polish_time_limit_s must be > 0 s")
+    for name in ("polish_time_limit_s", "candidate_time_limit_s"):
+        if _finite(getattr(t, name), name) <= 0:
+            raise PlanningError(ErrorCode.INVALID_REQUEST, f"{name} must be > 0 s")
     if _finite(t.fixed_phase_dt, "fixed_phase_dt") <= 0:
         raise PlanningError(ErrorCode.INVALID_REQUEST, "fixed_phase_dt must be > 0")
 

@@ -226,7 +226,7 @@ class _PlanRun:
         return CandidatePayload(self.robot.name, self.request.environment, self.request.goal, schedule, t,
                                 max_iterations or t.max_solver_iterations, self.search.violation_penalty, warm_start,
                                 stop_when_feasible=not polish,
-                                time_limit_s=t.polish_time_limit_s if polish else None)
+                                time_limit_s=t.polish_time_limit_s if polish else t.candidate_time_limit_s)
 
     def _record(self, index: int, schedule: ContactSchedule, outcome: object) -> CandidateRecord:
         if isinstance(outcome, TrajOptResult):
