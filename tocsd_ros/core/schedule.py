@@ -103,6 +103,3 @@ def encode_phases(phases: Sequence[Phase], ee_names: Sequence[str]) -> tuple[np.
 def schedule_to_dicts(schedule: Sequence[Phase]) -> list[dict]:
     return [p.as_dict() for p in schedule]
 
-
-def total_duration(schedule: Sequence[Phase]) -> float:
-    return float(sum(p.duration for p in schedule))
