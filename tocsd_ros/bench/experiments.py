@@ -438,7 +438,25 @@ def ablation_section(groups: Sequence[Group]) -> list[str]:
                      f"{_fmt(h[1] - b[1])} median final violations.")
     else:
         lines.append(f"Best: **{best.variant}** — {_elites_label(best)}; {rule}; no 50 % variant was run.")
+    lines += _ablation_tie_note(ablation, k_max)
     return lines + [""]
+
+
+def _ablation_tie_note(ablation: Sequence[Group], k_max: int) -> list[str]:
+    """Say so when the ranking rests only on wall times that overlap: the ablation then separates nothing."""
+    ranks = [_ablation_rank(g, k_max) for g in ablation]
+    if len({r[:2] for r in ranks}) > 1:
+        return []
+    walls = [[r["wall_time_s"] for r in g.runs] for g in ablation]
+    quartiles = [np.percentile(w, [25, 75]) for w in walls]
+    overlapping = all(q[0] <= _median(w) <= q[1] for w in walls for q in quartiles)
+    if not overlapping:
+        return []
+    runs = [r for g in ablation for r in g.runs]
+    first = sum(1 for r in runs if r.get("cem_iterations") == 1)
+    return ["", f"All variants tie on success and final violations, and each median wall time lies inside the "
+                f"other variants' interquartile ranges: this ablation does not separate the elite fractions here. "
+                f"{first} of {len(runs)} runs were feasible in the first CEM iteration, before the elites are used."]
 
 
 def violated_groups_section(groups: Sequence[Group]) -> list[str]:
