@@ -194,6 +194,7 @@ class _PlanRun:
         self.candidates: list[CandidateRecord] = []
         self.best: TrajOptResult | None = None
         self.best_fitness = -np.inf
+        self.best_key = (0, 0)  # (iteration, index) of the best candidate
         self.worst_fitness: float | None = None
         self.best_per_iteration: list[int] = []
         self.iteration = 0
@@ -232,8 +233,10 @@ class _PlanRun:
         if isinstance(outcome, TrajOptResult):
             fitness = float(outcome.fitness)
             self.worst_fitness = fitness if self.worst_fitness is None else min(self.worst_fitness, fitness)
-            if fitness > self.best_fitness:
-                self.best, self.best_fitness = outcome, fitness
+            # Ties go to the earlier candidate, not to whichever worker finished first.
+            key = (self.iteration, index)
+            if fitness > self.best_fitness or (fitness == self.best_fitness and key < self.best_key):
+                self.best, self.best_fitness, self.best_key = outcome, fitness, key
             record = CandidateRecord(self.iteration, index, schedule_to_dicts(schedule), fitness, outcome.violations,
                                      None, outcome.stats.status, outcome.stats.iterations, outcome.stats.solve_time_s,
                                      outcome.violated_groups)
