@@ -165,7 +165,7 @@ class Planner:
     def _executor_for(self, request: PlanRequest) -> CandidateExecutor:
         if self._executor is None:
             s = request.scenario.search
-            self._executor = make_executor(s.executor, s.workers or os.cpu_count() or 1,
+            self._executor = make_executor(s.executor, s.workers or None,  # None = one per core
                                            timeout_s=s.candidate_timeout_s,
                                            address=s.scheduler_address or None)
         return self._executor

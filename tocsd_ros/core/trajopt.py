@@ -41,11 +41,11 @@ INF = np.inf
 
 @dataclass
 class BuiltProblem:
-    shape: ProblemShape
     layout: Layout
     solver: ca.Function
     monitor: IterateMonitor
     build_time_s: float
+    solves: int = 0  # the build time is reported with the first solve only
 
 
 class IterateMonitor(ca.Callback):
@@ -130,7 +130,7 @@ def get_problem(robot: RobotModel, shape: ProblemShape, settings: TrajOptSetting
         "ipopt": solver_options(settings),
     }
     solver = ca.nlpsol("trajopt", "ipopt", nlp, options)
-    built = BuiltProblem(shape, layout, solver, monitor, time.perf_counter() - start)
+    built = BuiltProblem(layout, solver, monitor, time.perf_counter() - start)
     _CACHE[key] = built
     return built
 
@@ -415,7 +415,6 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     stops the solve between iterations; the iterate with the fewest violations is returned."""
     robot = load_robot(robot_name)
     shape = shape_for(robot, environment, schedule, settings)
-    fresh = _cache_key(shape, settings) not in _CACHE
     problem = get_problem(robot, shape, settings)
     start = time.perf_counter()
     setup = setup_candidate(robot, environment, goal, schedule, settings, problem.layout, shape, warm_start)
@@ -424,6 +423,8 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     problem.monitor.reset(budget, setup["args"], settings.violation_tolerance, stop_when_feasible, time_limit_s)
     start = time.perf_counter()
     sol = problem.solver(**setup["args"])
+    first_solve = problem.solves == 0
+    problem.solves += 1
     solve_time = time.perf_counter() - start
     stats = problem.solver.stats()
     best = problem.monitor.best
@@ -443,7 +444,7 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     if status == "User_Requested_Stop" and violations == 0 and stop_when_feasible:
         status = "Stopped_At_Feasible_Iterate"
     solve_stats = SolveStats(status=status, iterations=int(stats.get("iter_count", 0)),
-                             build_time_s=problem.build_time_s if fresh else 0.0, setup_time_s=setup_time,
+                             build_time_s=problem.build_time_s if first_solve else 0.0, setup_time_s=setup_time,
                              solve_time_s=solve_time, function_eval_time_s=float(eval_time),
                              variables=layout.n_x, constraints=layout.n_g, nodes=shape.n_intervals + 1)
     trajectory = extract_trajectory(robot, environment, schedule, layout, shape.parameterization, x,

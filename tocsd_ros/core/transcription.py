@@ -154,10 +154,6 @@ class Sizes:
         return self.n_integration + 6 + self.nj + e * (CONE_ROWS + SLOT_ROWS + self.n_s + 3)
 
     @property
-    def n_terminal_rows(self) -> int:
-        return self.n_ee * (SLOT_ROWS + self.n_s) + 6
-
-    @property
     def n_stage_params(self) -> int:
         return 1 + 2 * N_SLOT * self.n_ee + N_SURFACE * self.n_s + self.nj + N_WEIGHTS
 
