@@ -4,6 +4,9 @@ A surface is a rectangle in a plane: ``origin`` is its centre, ``normal`` points
 ``axis_u`` is an in-plane direction and ``axis_v = normal x axis_u``; the patch spans
 ``+-half_length_u`` along ``axis_u`` and ``+-half_length_v`` along ``axis_v``. ``friction`` is the
 Coulomb coefficient; ``allowed_end_effectors`` restricts which end-effectors may touch it (empty = all).
+``thickness`` > 0 makes the surface a solid: the patch extruded by that depth against its normal (a
+rail, a box top, a wall slab), which no end-effector point or collision sphere may enter. With
+``thickness`` 0 the surface keeps half-space semantics: nothing goes below it where its patch covers.
 """
 from __future__ import annotations
 
@@ -31,6 +34,11 @@ class Surface:
     half_length_v: float
     friction: float
     allowed_end_effectors: tuple[str, ...] = ()
+    thickness: float = 0.0
+
+    @property
+    def is_solid(self) -> bool:
+        return self.thickness > 0.0
 
     @property
     def axis_v(self) -> np.ndarray:
@@ -97,7 +105,7 @@ def _vector(value: object, what: str) -> np.ndarray:
 def make_surface(name: str, origin: Sequence[float], normal: Sequence[float], axis_u: Sequence[float],
                  half_length_u: float, half_length_v: float, friction: float,
                  allowed_end_effectors: Iterable[str] = (),
-                 known_end_effectors: Sequence[str] | None = None) -> Surface:
+                 known_end_effectors: Sequence[str] | None = None, thickness: float = 0.0) -> Surface:
     """Build a validated surface; every error names the surface, the field, the value and what is allowed."""
     where = f"surface {name!r}"
     if not name:
@@ -126,6 +134,10 @@ def make_surface(name: str, origin: Sequence[float], normal: Sequence[float], ax
     if not (isinstance(friction, (int, float)) and math.isfinite(friction) and friction > 0):
         raise PlanningError(ErrorCode.INVALID_REQUEST,
                             f"{where}: friction = {friction!r}; it must be a finite number > 0")
+    if not (isinstance(thickness, (int, float)) and math.isfinite(thickness) and thickness >= 0):
+        raise PlanningError(ErrorCode.INVALID_REQUEST,
+                            f"{where}: thickness = {thickness!r}; it must be a finite number >= 0 (metres; "
+                            "0 = half-space, > 0 = solid extruded against the normal)")
     allowed = tuple(allowed_end_effectors)
     if known_end_effectors is not None:
         unknown = [e for e in allowed if e not in known_end_effectors]
@@ -133,19 +145,20 @@ def make_surface(name: str, origin: Sequence[float], normal: Sequence[float], ax
             raise PlanningError(ErrorCode.INVALID_REQUEST,
                                 f"{where}: unknown end-effectors {unknown}; allowed: {list(known_end_effectors)}")
     return Surface(name, origin_v, normal_v, axis_v, float(half_length_u), float(half_length_v),
-                   float(friction), allowed)
+                   float(friction), allowed, float(thickness))
 
 
 def surface_from_dict(spec: dict, known_end_effectors: Sequence[str] | None = None) -> Surface:
     return make_surface(spec.get("name", ""), spec.get("origin"), spec.get("normal"), spec.get("axis_u"),
                         spec.get("half_length_u"), spec.get("half_length_v"), spec.get("friction"),
-                        spec.get("allowed_end_effectors", ()), known_end_effectors)
+                        spec.get("allowed_end_effectors", ()), known_end_effectors, spec.get("thickness", 0.0))
 
 
 def surface_to_dict(s: Surface) -> dict:
     return {"name": s.name, "origin": s.origin.tolist(), "normal": s.normal.tolist(),
             "axis_u": s.axis_u.tolist(), "half_length_u": s.half_length_u, "half_length_v": s.half_length_v,
-            "friction": s.friction, "allowed_end_effectors": list(s.allowed_end_effectors)}
+            "friction": s.friction, "allowed_end_effectors": list(s.allowed_end_effectors),
+            "thickness": s.thickness}
 
 
 def make_environment(preset: str, extra_surfaces: Sequence[Surface] = (),

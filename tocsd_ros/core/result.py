@@ -49,6 +49,20 @@ class PhysicsCheck:
     max_contact_drift: float  # m: motion of a contact point during a stance
     max_penetration: float  # m: depth below any surface an end-effector is guarded against
     max_integration_residual: float  # norm of q_{k+1} (-) integrate(q_k, v_{k+1} dt)
+    # Continuous-time check (``core/continuous.py``): the motion between the nodes, integrated at
+    # ``ct_step_s`` under the plan's own interpolation ``ct_interpolation``. None = not checked.
+    ct_interpolation: str | None = None
+    ct_step_s: float | None = None
+    ct_max_stance_slip: float | None = None  # m: contact point displacement from its stance anchor
+    ct_max_penetration: float | None = None  # m: depth of any end-effector point / collision sphere in a solid
+    ct_base_force_residual_max: float | None = None  # |linear base rows of RNEA| / (m g)
+    ct_base_force_residual_p95: float | None = None
+    ct_base_moment_residual_max: float | None = None  # |angular base rows| / (m g x 1 m)
+    ct_base_moment_residual_p95: float | None = None
+    ct_max_node_defect: float | None = None  # m: integrated end of an interval vs the next node (base)
+    ct_max_touchdown_speed: float | None = None  # m/s: contact-point speed at contact onset (impact)
+    ct_worst_joint_velocity_ratio: float | None = None  # max |v_j| / velocity limit
+    ct_max_joint_acceleration: float | None = None  # rad/s^2: max |a_j| (the URDF gives no limit)
 
     def as_dict(self) -> dict[str, float]:
         return dict(self.__dict__)
