@@ -10,3 +10,12 @@ end_effectors:
   - {name: right_foot, frame: right_sole_link}
   - {name: left_hand, frame: gripper_left_base_link}
   - {name: right_hand, frame: gripper_right_base_link}
+# Spheres kept out of solids at the nodes and between them (frame origin + offset in the frame).
+# A sphere of an end-effector's limb may touch the surface that end-effector is in contact with.
+collision_spheres:
+  - {name: left_knee, frame: leg_left_4_link, radius: 0.07}
+  - {name: right_knee, frame: leg_right_4_link, radius: 0.07}
+  - {name: left_ankle, frame: leg_left_6_link, radius: 0.07, end_effector: left_foot}
+  - {name: right_ankle, frame: leg_right_6_link, radius: 0.07, end_effector: right_foot}
+  - {name: left_fingers, frame: gripper_left_inner_double_link, radius: 0.05, end_effector: left_hand}
+  - {name: right_fingers, frame: gripper_right_inner_double_link, radius: 0.05, end_effector: right_hand}

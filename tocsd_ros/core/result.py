@@ -17,6 +17,12 @@ class Trajectory:
     (joint efforts from the TO's inverse dynamics) live on the K intervals.
     ``contact[k, i]`` says whether end-effector i is in contact at node k, on surface ``surface[k, i]``
     (an index into ``surface_names``, -1 when free).
+
+    ``control_interpolation`` says how the motion runs between the nodes:
+    ``"first_order_hold"``: ``a``, ``forces`` and ``tau`` live on the K+1 nodes and vary linearly over
+    each interval (so ``q`` is a cubic and a quintic through (q, v, a) at the nodes is exact);
+    ``"zero_order_hold"``: they live on the K intervals and are held (plans of the first transcription,
+    integrated semi-implicitly).
     """
     times: np.ndarray
     q: np.ndarray
@@ -30,6 +36,7 @@ class Trajectory:
     end_effectors: list[str]
     surface_names: list[str]
     schedule: ContactSchedule
+    control_interpolation: str = "zero_order_hold"
 
     @property
     def duration(self) -> float:

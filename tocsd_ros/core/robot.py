@@ -42,6 +42,20 @@ class EndEffector:
     bit: int
 
 
+@dataclass(frozen=True)
+class CollisionSphere:
+    """A sphere rigidly attached to a frame that must stay out of solids (knees, ankles, hands).
+
+    ``end_effector`` names the end-effector whose limb carries it: while that end-effector touches a
+    surface, the sphere is not kept away from that surface (a gripping hand's fingers wrap the rail).
+    """
+    name: str
+    frame: str
+    radius: float
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    end_effector: str = ""
+
+
 def _robot_data_roots() -> list[Path]:
     """Places where example-robot-data may be installed (PyPI/cmeel, conda, ROS, robotpkg)."""
     roots: list[Path] = []
@@ -77,8 +91,10 @@ class RobotModel:
     """A floating-base robot: Pinocchio model, reference posture, end-effectors, sanitised limits."""
 
     def __init__(self, name: str, model: pin.Model, reference_q: np.ndarray,
-                 end_effectors: list[EndEffector], urdf_path: Path) -> None:
+                 end_effectors: list[EndEffector], urdf_path: Path,
+                 collision_spheres: tuple[CollisionSphere, ...] = ()) -> None:
         self.name = name
+        self.collision_spheres = collision_spheres
         self.model = model
         self.reference_q = reference_q
         self.end_effectors = end_effectors
@@ -138,4 +154,16 @@ def load_robot(name: str = "talos") -> RobotModel:
         if not model.existFrame(ee["frame"]):
             raise PlanningError(ErrorCode.INTERNAL_ERROR, f"robot {name!r}: frame {ee['frame']!r} not in the URDF")
         end_effectors.append(EndEffector(name=ee["name"], frame=ee["frame"], bit=bit))
-    return RobotModel(name, model, reference_q, end_effectors, urdf)
+    ee_names = [e.name for e in end_effectors]
+    spheres = []
+    for sphere in spec.get("collision_spheres", []):
+        if not model.existFrame(sphere["frame"]):
+            raise PlanningError(ErrorCode.INTERNAL_ERROR,
+                                f"robot {name!r}: collision sphere frame {sphere['frame']!r} not in the URDF")
+        owner = sphere.get("end_effector", "")
+        if owner and owner not in ee_names:
+            raise PlanningError(ErrorCode.INTERNAL_ERROR, f"robot {name!r}: collision sphere {sphere['name']!r} "
+                                f"names unknown end-effector {owner!r}; end-effectors: {ee_names}")
+        spheres.append(CollisionSphere(sphere["name"], sphere["frame"], float(sphere["radius"]),
+                                       tuple(float(x) for x in sphere.get("offset", (0.0, 0.0, 0.0))), owner))
+    return RobotModel(name, model, reference_q, end_effectors, urdf, tuple(spheres))
