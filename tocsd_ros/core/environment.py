@@ -59,6 +59,24 @@ class Surface:
         dv = max(abs(v) - self.half_length_v, 0.0)
         return math.sqrt(du * du + dv * dv + h * h)
 
+    def signed_distance(self, point: np.ndarray) -> np.ndarray:
+        """Signed distance of world points (..., 3) to what the surface keeps out; negative inside.
+
+        Solid: exact distance to the box (the patch extruded by ``thickness`` against the normal). Thin
+        (half-space semantics): the height above the plane where the patch covers the point, +inf elsewhere.
+        """
+        d = np.asarray(point, float) - self.origin
+        u, v, height = d @ self.axis_u, d @ self.axis_v, d @ self.normal
+        if not self.is_solid:
+            covered = (np.abs(u) <= self.half_length_u) & (np.abs(v) <= self.half_length_v)
+            return np.where(covered, height, np.inf)
+        # Box frame: centre half a thickness below the patch, half extents along (u, v, normal).
+        local = np.stack([u, v, height + 0.5 * self.thickness], axis=-1)
+        excess = np.abs(local) - np.array([self.half_length_u, self.half_length_v, 0.5 * self.thickness])
+        outside = np.linalg.norm(np.maximum(excess, 0.0), axis=-1)
+        inside = np.minimum(np.max(excess, axis=-1), 0.0)
+        return outside + inside
+
     def covers(self, point: np.ndarray, margin: float = 0.0) -> bool:
         """Whether the point's projection onto the plane falls inside the rectangle (+ margin)."""
         u, v, _ = self.local_coordinates(point)

@@ -67,6 +67,8 @@ class PhysicsCheck:
     ct_base_moment_residual_max: float | None = None  # |angular base rows| / (m g x 1 m)
     ct_base_moment_residual_p95: float | None = None
     ct_max_node_defect: float | None = None  # m: integrated end of an interval vs the next node (base)
+    ct_max_configuration_defect: float | None = None  # norm of next node (-) integrated end (tangent)
+    ct_max_joint_velocity_defect: float | None = None  # rad/s: max |v_j| gap at the next node
     ct_max_touchdown_speed: float | None = None  # m/s: contact-point speed at contact onset (impact)
     ct_worst_joint_velocity_ratio: float | None = None  # max |v_j| / velocity limit
     ct_max_joint_acceleration: float | None = None  # rad/s^2: max |a_j| (the URDF gives no limit)

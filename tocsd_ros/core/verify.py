@@ -4,37 +4,27 @@ The TO evaluates its dynamics with the CasADi RNEA of ``dynamics.py``; re-checki
 ``pin.integrate`` and Pinocchio's kinematics catches transcription errors (frames, signs, units) that a
 self-consistent NLP would not reveal.
 
-Conventions match the transcription: on interval ``k`` the dynamics are evaluated at
-``(q_k, v_k, a_k)`` with the interval's contact forces, and semi-implicit Euler integrates
-``q_{k+1} = q_k (+) v_{k+1} dt_k``.
+Conventions match the transcription (``Trajectory.control_interpolation``):
+
+- ``"zero_order_hold"`` (first transcription): the dynamics are evaluated on interval ``k`` at
+  ``(q_k, v_k, a_k)`` with the interval's forces, and semi-implicit Euler integrates
+  ``q_{k+1} = q_k (+) v_{k+1} dt_k``;
+- ``"first_order_hold"``: the dynamics hold at every node ``k`` with ``(a_k, f_k)``, and the nodes follow
+  the rule that is exact for linear accelerations, ``v_{k+1} = v_k + h (a_k + a_{k+1}) / 2``,
+  ``q_{k+1} = q_k (+) (h v_k + h^2 (a_k / 3 + a_{k+1} / 6))`` (closed forms in ``continuous.py``).
+
+Every check also runs ``continuous.continuous_check``: the motion between the nodes.
 """
 from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
 
+from .continuous import (DEFAULT_STEP_S, FIRST_ORDER_HOLD, ZERO_ORDER_HOLD, continuous_check, displacement,
+                         external_forces, velocity_increment)
 from .environment import Environment
 from .result import PhysicsCheck, Trajectory
 from .robot import RobotModel
-
-
-def _external_forces(model: pin.Model, data: pin.Data, frame_ids: list[int],
-                     forces: np.ndarray) -> list[pin.Force]:
-    """World point forces at the contact frames' origins as spatial forces in their joints' local frames.
-
-    ``data`` must hold the forward kinematics of the current configuration.
-    """
-    fext = [pin.Force.Zero() for _ in range(model.njoints)]
-    for fid, f_world in zip(frame_ids, forces):
-        if not np.any(f_world):
-            continue
-        frame = model.frames[fid]
-        joint = frame.parentJoint
-        linear = data.oMi[joint].rotation.T @ f_world
-        # Moment about the joint origin of a force applied at the frame origin.
-        angular = np.cross(frame.placement.translation, linear)
-        fext[joint] += pin.Force(linear, angular)
-    return fext
 
 
 def _pyramid_violation(surface_normal: np.ndarray, axis_u: np.ndarray, axis_v: np.ndarray, mu: float,
@@ -43,7 +33,27 @@ def _pyramid_violation(surface_normal: np.ndarray, axis_u: np.ndarray, axis_v: n
     return float(max(abs(fu) - mu * fn, abs(fv) - mu * fn, -fn))
 
 
-def physics_check(robot: RobotModel, environment: Environment, trajectory: Trajectory) -> PhysicsCheck:
+def integration_residual(model: pin.Model, trajectory: Trajectory, k: int) -> float:
+    """How far node ``k + 1`` is from the transcription's integration rule applied to node ``k``.
+
+    Zero-order hold: norm of ``q_{k+1} (-) integrate(q_k, v_{k+1} dt_k)``. First-order hold: the larger of
+    the configuration gap and ``h |v_{k+1} - v_pred|`` (the drift a velocity gap makes over the interval).
+    """
+    q, v, h = trajectory.q, trajectory.v, float(trajectory.times[k + 1] - trajectory.times[k])
+    if trajectory.control_interpolation == ZERO_ORDER_HOLD:
+        predicted = pin.integrate(model, q[k], v[k + 1] * h)
+        return float(np.linalg.norm(pin.difference(model, predicted, q[k + 1])))
+    if trajectory.control_interpolation != FIRST_ORDER_HOLD:
+        raise ValueError(f"unknown control_interpolation {trajectory.control_interpolation!r}")
+    a0, a1 = trajectory.a[k], trajectory.a[k + 1]
+    predicted_q = pin.integrate(model, q[k], displacement(v[k], a0, a1, h, h))
+    predicted_v = v[k] + velocity_increment(a0, a1, h, h)
+    return float(max(np.linalg.norm(pin.difference(model, predicted_q, q[k + 1])),
+                     h * np.linalg.norm(v[k + 1] - predicted_v)))
+
+
+def physics_check(robot: RobotModel, environment: Environment, trajectory: Trajectory,
+                  step_s: float = DEFAULT_STEP_S) -> PhysicsCheck:
     """Re-check dynamics, limits, contacts and integration of ``trajectory`` with Pinocchio.
 
     - base wrench residual: max |tau[:6]| of ``pin.rnea(q_k, v_k, a_k, fext_k)`` (N and Nm mixed);
@@ -54,14 +64,17 @@ def physics_check(robot: RobotModel, environment: Environment, trajectory: Traje
     - contact drift: max distance of a contact point from where it was when its contact with the same
       surface began;
     - penetration: max depth below a surface the end-effector may touch and whose patch covers the point;
-    - integration: max norm of ``q_{k+1} (-) integrate(q_k, v_{k+1} dt_k)``.
+    - integration: max ``integration_residual`` over the intervals;
+    - ``ct_*``: ``continuous_check`` at ``step_s``.
+
+    Dynamics, efforts and friction are checked where the controls live: on each interval's start node
+    (zero-order hold) or on every node (first-order hold).
     """
     model = robot.model
     data = model.createData()
     frame_ids = [model.getFrameId(f) for f in robot.contact_frames]
     names = robot.ee_names
     n_nodes = len(trajectory.times)
-    dt = np.diff(trajectory.times)
     limited = np.isfinite(robot.effort_limit[6:])
     effort_limit = robot.effort_limit[6:][limited]
 
@@ -73,11 +86,10 @@ def physics_check(robot: RobotModel, environment: Environment, trajectory: Traje
 
     wrench_residual = effort_ratio = 0.0
     friction = -np.inf
-    integration = 0.0
-    for k in range(n_nodes - 1):
+    for k in range(len(trajectory.a)):  # one control row per interval (held) or per node (first-order hold)
         q, v, a = trajectory.q[k], trajectory.v[k], trajectory.a[k]
         pin.forwardKinematics(model, data, q)
-        fext = _external_forces(model, data, frame_ids, trajectory.forces[k])
+        fext = external_forces(model, data, frame_ids, trajectory.forces[k])
         tau = pin.rnea(model, data, q, v, a, fext)
         wrench_residual = max(wrench_residual, float(np.max(np.abs(tau[:6]))))
         if effort_limit.size:
@@ -87,9 +99,7 @@ def physics_check(robot: RobotModel, environment: Environment, trajectory: Traje
                 srf = environment.surfaces[trajectory.surface[k, i]]
                 friction = max(friction, _pyramid_violation(srf.normal, srf.axis_u, srf.axis_v, srf.friction,
                                                             trajectory.forces[k, i]))
-        predicted = pin.integrate(model, q, trajectory.v[k + 1] * dt[k])
-        integration = max(integration, float(np.linalg.norm(pin.difference(model, predicted,
-                                                                           trajectory.q[k + 1]))))
+    integration = max((integration_residual(model, trajectory, k) for k in range(n_nodes - 1)), default=0.0)
 
     drift = 0.0
     for i in range(len(names)):
@@ -113,4 +123,5 @@ def physics_check(robot: RobotModel, environment: Environment, trajectory: Traje
     return PhysicsCheck(max_base_wrench_residual=wrench_residual, worst_effort_ratio=effort_ratio,
                         worst_friction_violation=float(friction) if np.isfinite(friction) else 0.0,
                         max_contact_drift=drift, max_penetration=penetration,
-                        max_integration_residual=integration)
+                        max_integration_residual=integration,
+                        **continuous_check(robot, environment, trajectory, step_s))

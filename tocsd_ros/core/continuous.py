@@ -1,0 +1,255 @@
+"""Continuous-time check: the motion a controller executes between the TO's nodes (Pinocchio + numpy).
+
+Each interval ``k`` is integrated from node ``k`` at sub-steps of at most ``step_s`` under the plan's own
+interpolation of its controls (``Trajectory.control_interpolation``):
+
+- ``"zero_order_hold"``: ``a(t) = a_k`` and ``f(t) = f_k`` on interval k;
+- ``"first_order_hold"``: ``a(t) = (1 - s) a_k + s a_{k+1}``, ``s = (t - t_k) / h_k``, same for forces.
+
+``v(t) = v_k + integral of a`` and the configuration moves by ``pin.integrate(q, integral of v over the
+sub-step)``, both in closed form for the polynomial ``a``, so the only approximation is the Lie-group
+composition of sub-steps. The closed forms below are also the first-order-hold integration rule the node
+check (``verify.py``) holds the TO to: ``displacement(h)`` = ``h v_k + h^2 (a_k / 3 + a_{k+1} / 6)``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from .environment import Environment
+from .result import Trajectory
+from .robot import RobotModel
+
+ZERO_ORDER_HOLD = "zero_order_hold"
+FIRST_ORDER_HOLD = "first_order_hold"
+INTERPOLATIONS = (ZERO_ORDER_HOLD, FIRST_ORDER_HOLD)
+DEFAULT_STEP_S = 1e-3
+
+
+def external_forces(model: pin.Model, data: pin.Data, frame_ids: list[int],
+                    forces: np.ndarray) -> list[pin.Force]:
+    """World point forces at the contact frames' origins as spatial forces in their joints' local frames.
+
+    ``data`` must hold the forward kinematics of the current configuration.
+    """
+    fext = [pin.Force.Zero() for _ in range(model.njoints)]
+    for fid, f_world in zip(frame_ids, forces):
+        if not f_world.any():
+            continue
+        frame = model.frames[fid]
+        joint = frame.parentJoint
+        linear = data.oMi[joint].rotation.T @ f_world
+        # A pure force at the frame origin, moved to the joint origin (adds its moment p x f).
+        at_frame = pin.SE3(np.eye(3), frame.placement.translation)
+        fext[joint] += at_frame.act(pin.Force(linear, np.zeros(3)))
+    return fext
+
+
+def interval_controls(trajectory: Trajectory, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(a at the start, a at the end, forces at the start, forces at the end) of interval ``k``."""
+    if trajectory.control_interpolation == ZERO_ORDER_HOLD:
+        return trajectory.a[k], trajectory.a[k], trajectory.forces[k], trajectory.forces[k]
+    if trajectory.control_interpolation == FIRST_ORDER_HOLD:
+        return trajectory.a[k], trajectory.a[k + 1], trajectory.forces[k], trajectory.forces[k + 1]
+    raise ValueError(f"unknown control_interpolation {trajectory.control_interpolation!r}; "
+                     f"known: {list(INTERPOLATIONS)}")
+
+
+def velocity_increment(a0: np.ndarray, a1: np.ndarray, h: float, tau: np.ndarray) -> np.ndarray:
+    """Integral over [0, tau] of the linear acceleration from ``a0`` (tau = 0) to ``a1`` (tau = h); rows per tau."""
+    tau = np.asarray(tau, float)[..., None]
+    return a0 * tau + (a1 - a0) * tau ** 2 / (2.0 * h)
+
+
+def displacement(v0: np.ndarray, a0: np.ndarray, a1: np.ndarray, h: float, tau: np.ndarray) -> np.ndarray:
+    """Integral over [0, tau] of the velocity starting at ``v0`` under that acceleration; rows per tau."""
+    tau = np.asarray(tau, float)[..., None]
+    return v0 * tau + a0 * tau ** 2 / 2.0 + (a1 - a0) * tau ** 3 / (6.0 * h)
+
+
+@dataclass
+class _Samples:
+    """The integrated motion at every sub-step time (both ends of each interval included)."""
+    interval: np.ndarray  # (S,) interval index of each sample
+    points: np.ndarray  # (S, E, 3) contact-point world positions
+    spheres: np.ndarray  # (S, C, 3) collision-sphere centres
+    v: np.ndarray  # (S, nv)
+    a: np.ndarray  # (S, nv)
+    base_wrench: np.ndarray  # (S, 6) floating-base rows of RNEA with the interpolated forces
+    end_q: np.ndarray  # (K, nq) integrated end of each interval
+    end_v: np.ndarray  # (K, nv)
+
+
+class _Kinematics:
+    """One pin.Data and the frame ids the check reads (contact frames, collision spheres)."""
+
+    def __init__(self, robot: RobotModel) -> None:
+        self.model = robot.model
+        self.data = self.model.createData()
+        self.contact_ids = [self.model.getFrameId(f) for f in robot.contact_frames]
+        self.sphere_ids = [self.model.getFrameId(s.frame) for s in robot.collision_spheres]
+        self.sphere_offsets = [np.asarray(s.offset, float) for s in robot.collision_spheres]
+
+    def points(self) -> np.ndarray:
+        return np.array([pin.updateFramePlacement(self.model, self.data, f).translation for f in self.contact_ids])
+
+    def sphere_centres(self) -> np.ndarray:
+        centres = [pin.updateFramePlacement(self.model, self.data, f).act(o)
+                   for f, o in zip(self.sphere_ids, self.sphere_offsets)]
+        return np.array(centres).reshape(len(self.sphere_ids), 3)
+
+
+def _substeps(h: float, step_s: float) -> int:
+    return max(1, math.ceil(h / step_s - 1e-9))
+
+
+def _integrate(kin: _Kinematics, trajectory: Trajectory, step_s: float) -> _Samples:
+    model, data = kin.model, kin.data
+    dt = np.diff(trajectory.times)
+    interval, points, spheres, vs, accs, wrenches, end_q, end_v = [], [], [], [], [], [], [], []
+    for k, h in enumerate(dt):
+        a0, a1, f0, f1 = interval_controls(trajectory, k)
+        tau = np.linspace(0.0, h, _substeps(h, step_s) + 1)
+        v = trajectory.v[k] + velocity_increment(a0, a1, h, tau)
+        step = np.diff(displacement(trajectory.v[k], a0, a1, h, tau), axis=0)
+        s = (tau / h)[:, None]
+        acc = a0 + s * (a1 - a0)
+        force = f0 + s[:, :, None] * (f1 - f0)
+        q = trajectory.q[k]
+        for j in range(len(tau)):
+            if j:
+                q = pin.integrate(model, q, step[j - 1])
+            pin.forwardKinematics(model, data, q)
+            fext = external_forces(model, data, kin.contact_ids, force[j])
+            wrenches.append(pin.rnea(model, data, q, v[j], acc[j], fext)[:6].copy())
+            points.append(kin.points())
+            spheres.append(kin.sphere_centres())
+        interval.append(np.full(len(tau), k))
+        vs.append(v)
+        accs.append(acc)
+        end_q.append(q)
+        end_v.append(v[-1])
+    nv, n_ee = model.nv, len(kin.contact_ids)
+    return _Samples(np.concatenate(interval) if interval else np.zeros(0, int),
+                    np.array(points).reshape(-1, n_ee, 3), np.array(spheres).reshape(-1, len(kin.sphere_ids), 3),
+                    np.concatenate(vs) if vs else np.zeros((0, nv)), np.concatenate(accs) if accs else np.zeros((0, nv)),
+                    np.array(wrenches).reshape(-1, 6), np.array(end_q).reshape(-1, model.nq),
+                    np.array(end_v).reshape(-1, nv))
+
+
+def _node_points_and_speeds(kin: _Kinematics, trajectory: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """Contact-point positions (K+1, E, 3) and world linear speeds (K+1, E) at the nodes."""
+    n = len(trajectory.times)
+    points = np.zeros((n, len(kin.contact_ids), 3))
+    speeds = np.zeros((n, len(kin.contact_ids)))
+    for k in range(n):
+        pin.forwardKinematics(kin.model, kin.data, trajectory.q[k], trajectory.v[k])
+        points[k] = kin.points()
+        speeds[k] = [np.linalg.norm(pin.getFrameVelocity(kin.model, kin.data, f, pin.LOCAL_WORLD_ALIGNED).linear)
+                     for f in kin.contact_ids]
+    return points, speeds
+
+
+def stance_starts(contact: np.ndarray, surface: np.ndarray) -> np.ndarray:
+    """(K+1, E) bool: node k begins a contiguous stance of end-effector i on one surface."""
+    start = contact.copy()
+    start[1:] &= ~(contact[:-1] & (surface[:-1] == surface[1:]))
+    return start
+
+
+def _stance_slip(samples: _Samples, node_points: np.ndarray, trajectory: Trajectory) -> float:
+    """Max distance of a stance contact point from its position at the stance's first node."""
+    contact, surface = trajectory.contact, trajectory.surface
+    starts = stance_starts(contact, surface)
+    anchors = node_points.copy()
+    for k in range(1, len(anchors)):
+        keep = ~starts[k]
+        anchors[k, keep] = anchors[k - 1, keep]
+    held = contact[:-1] & contact[1:] & (surface[:-1] == surface[1:])  # (K, E)
+    slip = np.linalg.norm(samples.points - anchors[samples.interval], axis=-1)
+    slip = np.where(held[samples.interval], slip, 0.0)
+    return float(slip.max(initial=0.0))
+
+
+def _touching(trajectory: Trajectory, n_surfaces: int) -> np.ndarray:
+    """(K, E, N) bool: end-effector i touches surface s at either end of interval k."""
+    on = trajectory.contact[..., None] & (trajectory.surface[..., None] == np.arange(n_surfaces))
+    return on[:-1] | on[1:]
+
+
+def _penetration(samples: _Samples, robot: RobotModel, environment: Environment, trajectory: Trajectory) -> float:
+    """Max depth of contact points (radius 0) and collision spheres into solids and below thin surfaces.
+
+    Thin surfaces are checked against the contact points of end-effectors allowed on them and against
+    every sphere; a pair (end-effector or its limb's sphere, surface) is skipped on intervals where that
+    end-effector touches that surface at either end (its contact is the stance, not a penetration).
+    """
+    names = robot.ee_names
+    owner = np.array([names.index(c.end_effector) if c.end_effector else -1 for c in robot.collision_spheres], int)
+    radius = np.array([c.radius for c in robot.collision_spheres])
+    touching = _touching(trajectory, len(environment.surfaces))[samples.interval]  # (S, E, N)
+    depth = 0.0
+    for s, srf in enumerate(environment.surfaces):
+        checked = np.array([srf.is_solid or srf.allows(n) for n in names]) & ~touching[:, :, s]
+        point_depth = np.where(checked, -srf.signed_distance(samples.points), 0.0)
+        sphere_skip = (owner >= 0) & touching[:, np.maximum(owner, 0), s]
+        sphere_depth = np.where(sphere_skip, 0.0, radius - srf.signed_distance(samples.spheres))
+        depth = max(depth, float(point_depth.max(initial=0.0)), float(sphere_depth.max(initial=0.0)))
+    return depth
+
+
+def _node_defects(model: pin.Model, samples: _Samples, trajectory: Trajectory) -> tuple[float, float, float]:
+    """Max gaps between each interval's integrated end and the next node: base position [m],
+    full configuration (norm of the tangent difference), joint velocity [rad/s]."""
+    nxt_q, nxt_v = trajectory.q[1:], trajectory.v[1:]
+    if not len(nxt_q):
+        return 0.0, 0.0, 0.0
+    base = np.linalg.norm(samples.end_q[:, :3] - nxt_q[:, :3], axis=1)
+    config = [np.linalg.norm(pin.difference(model, e, n)) for e, n in zip(samples.end_q, nxt_q)]
+    joint_v = np.abs(samples.end_v[:, 6:] - nxt_v[:, 6:])
+    return float(base.max()), float(max(config)), float(joint_v.max(initial=0.0))
+
+
+def _touchdown_speed(node_speeds: np.ndarray, trajectory: Trajectory) -> float:
+    """Max contact-point speed at the first node of a stance after t = 0 (an impact the grid may hide)."""
+    onset = stance_starts(trajectory.contact, trajectory.surface)[1:]
+    return float(np.where(onset, node_speeds[1:], 0.0).max(initial=0.0))
+
+
+def _ratio_stats(values: np.ndarray) -> tuple[float, float]:
+    if not values.size:
+        return 0.0, 0.0
+    return float(values.max()), float(np.percentile(values, 95))
+
+
+def continuous_check(robot: RobotModel, environment: Environment, trajectory: Trajectory,
+                     step_s: float = DEFAULT_STEP_S) -> dict[str, float | str]:
+    """Integrate ``trajectory`` between its nodes and return the ``PhysicsCheck.ct_*`` values.
+
+    Every sub-step time of every interval is a sample (both ends included; an interval starts at its
+    node, so its end is where the plan's own controls take the robot, compared with the next node).
+    """
+    if step_s <= 0:
+        raise ValueError(f"step_s must be > 0, got {step_s}")
+    kin = _Kinematics(robot)
+    samples = _integrate(kin, trajectory, step_s)
+    node_points, node_speeds = _node_points_and_speeds(kin, trajectory)
+    weight = robot.mass * robot.gravity
+    force_max, force_p95 = _ratio_stats(np.linalg.norm(samples.base_wrench[:, :3], axis=1) / weight)
+    moment_max, moment_p95 = _ratio_stats(np.linalg.norm(samples.base_wrench[:, 3:], axis=1) / weight)
+    base_defect, config_defect, velocity_defect = _node_defects(kin.model, samples, trajectory)
+    limited = np.isfinite(robot.v_limit[6:]) & (robot.v_limit[6:] > 0)
+    velocity_ratio = np.abs(samples.v[:, 6:][:, limited]) / robot.v_limit[6:][limited]
+    return {"ct_interpolation": trajectory.control_interpolation, "ct_step_s": float(step_s),
+            "ct_max_stance_slip": _stance_slip(samples, node_points, trajectory),
+            "ct_max_penetration": _penetration(samples, robot, environment, trajectory),
+            "ct_base_force_residual_max": force_max, "ct_base_force_residual_p95": force_p95,
+            "ct_base_moment_residual_max": moment_max, "ct_base_moment_residual_p95": moment_p95,
+            "ct_max_node_defect": base_defect, "ct_max_configuration_defect": config_defect,
+            "ct_max_joint_velocity_defect": velocity_defect,
+            "ct_max_touchdown_speed": _touchdown_speed(node_speeds, trajectory),
+            "ct_worst_joint_velocity_ratio": float(velocity_ratio.max(initial=0.0)),
+            "ct_max_joint_acceleration": float(np.abs(samples.a[:, 6:]).max(initial=0.0))}
