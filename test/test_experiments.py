@@ -13,13 +13,13 @@ FIXTURE = Path(__file__).parent / "data" / "results_fixture"
 MIN_PNG_BYTES = 10_000  # a rendered figure, not an empty canvas
 
 
-def table_rows(readme: str) -> dict[tuple[str, str], list[str]]:
-    """Cells of the results table, keyed by (set, variant)."""
-    section = readme.split("## Success rate and timing", 1)[1].split("\n## ", 1)[0]
+def table_rows(readme: str, heading: str = "## Success rate and timing") -> dict[tuple[str, str], list[str]]:
+    """Cells of the table under ``heading``, keyed by (set, variant)."""
+    section = readme.split(heading, 1)[1].split("\n## ", 1)[0]
     rows = {}
     for line in section.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if line.startswith("| ") and len(cells) > 5 and cells[2].isdigit():
+        if line.startswith("| ") and len(cells) > 5 and cells[2][:1].isdigit():
             rows[(cells[0], cells[1])] = cells
     return rows
 
@@ -37,6 +37,14 @@ def check_report(docs: Path) -> str:
     assert rows[("chimney-high", "–")][3:7] == ["0/2 (0 %)", "450.0 [425.0, 475.0]", "450.0", "–"]
     assert rows[("ablation", "elites_4")][3] == "1/2 (50 %)"
     assert "10/10, mean about 100 s" in rows[("handrails", "–")][11]
+    # continuous-time figures of the feasible runs: feasible, feasible wall time, checked, interpolation,
+    # slip, penetration, node defect (cm), force residual max, p95 (m g): median / max; within limits
+    ct = table_rows(readme, "## Between the nodes")
+    assert set(ct) == set(rows)
+    assert ct[("handrails", "–")][2:] == ["2/3 (67 %)", "100.0", "2/2", "first_order_hold", "18.20 / 36.00",
+                                          "9.60 / 19.00", "14.05 / 28.00", "0.56 / 1.06", "0.21 / 0.40", "1/2"]
+    assert ct[("chimney-low", "–")][2:] == ["1/2 (50 %)", "250.0", "0/1", "–", "–", "–", "–", "–", "–", "–"]
+    assert ct[("chimney-high", "–")][4:] == ["0/0"] + ["–"] * 7
     # targets missed, and by how much
     assert "misses the paper's 10/10 by 33 percentage points" in readme
     assert "33.3 s (1.3×) above the paper's ≈100 s" in readme

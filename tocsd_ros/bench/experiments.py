@@ -374,6 +374,69 @@ def results_table(groups: Sequence[Group]) -> list[str]:
     return lines
 
 
+@dataclass(frozen=True)
+class CtColumn:
+    """A continuous-time figure (``PhysicsCheck.ct_*``) in the report; ``limit`` is issue 10's bar (SI)."""
+    key: str
+    title: str
+    unit: str
+    scale: float  # SI value -> displayed unit
+    limit: float | None = None
+
+
+CT_COLUMNS = (CtColumn("ct_max_stance_slip", "stance slip", "cm", 100.0, 0.01),
+              CtColumn("ct_max_penetration", "penetration", "cm", 100.0, 0.01),
+              CtColumn("ct_max_node_defect", "node defect", "cm", 100.0, 0.01),
+              CtColumn("ct_base_force_residual_max", "base force residual max", "m g", 1.0, 0.1),
+              CtColumn("ct_base_force_residual_p95", "base force residual p95", "m g", 1.0))
+
+
+def continuous_checks(group: Group) -> list[dict]:
+    """Physics checks of the feasible runs that carry continuous-time figures."""
+    checks = [r.get("physics_check") or {} for r in group.feasible]
+    return [c for c in checks if c.get("ct_interpolation") is not None]
+
+
+def within_ct_limits(check: dict) -> bool:
+    return all(check.get(c.key) is not None and check[c.key] <= c.limit for c in CT_COLUMNS if c.limit is not None)
+
+
+def _median_max(values: Sequence[float], scale: float) -> str:
+    if not len(values):
+        return "–"
+    return f"{_fmt(scale * _median(values), 2)} / {_fmt(scale * max(values), 2)}"
+
+
+def continuous_table(groups: Sequence[Group]) -> list[str]:
+    """Per set: how the feasible plans move between their nodes (median / max over the checked runs)."""
+    titles = " | ".join(f"{c.title} ({c.unit}): median / max" for c in CT_COLUMNS)
+    lines = [f"| set | variant | feasible | wall time, feasible runs: median (s) | checked | interpolation "
+             f"| {titles} | within limits |",
+             "|---|---|---|---|---|---|" + "---|" * len(CT_COLUMNS) + "---|"]
+    for g in groups:
+        checks = continuous_checks(g)
+        interpolation = ", ".join(sorted({c["ct_interpolation"] for c in checks})) or "–"
+        cells = [_median_max([c[col.key] for c in checks if c.get(col.key) is not None], col.scale)
+                 for col in CT_COLUMNS]
+        within = f"{sum(within_ct_limits(c) for c in checks)}/{len(checks)}" if checks else "–"
+        lines.append(" | ".join([
+            f"| {g.set_name}", g.variant or "–", _rate(len(g.feasible), len(g.runs)),
+            _fmt(_median([r["wall_time_s"] for r in g.feasible])), f"{len(checks)}/{len(g.feasible)}",
+            interpolation, *cells, within + " |"]))
+    return lines
+
+
+def continuous_section(groups: Sequence[Group]) -> list[str]:
+    limits = ", ".join(f"{c.title} ≤ {c.scale * c.limit:g} {c.unit}" for c in CT_COLUMNS if c.limit is not None)
+    return ["## Between the nodes (continuous-time check)", "",
+            "Each feasible plan integrated at its `ct_step_s` under its own control interpolation "
+            "(`core/continuous.py`): stance slip from the stance's first node, depth of contact points and "
+            "collision spheres in solids (and below thin surfaces where they cover), base-position gap at "
+            "the next node, |linear base rows of RNEA| / (m g) over time. `checked`: feasible runs whose "
+            f"summary carries these figures (older runs show –). Within limits: {limits}.", "",
+            *continuous_table(groups), ""]
+
+
 def paper_comparison(groups: Sequence[Group]) -> list[str]:
     """One line per paper target: met, or missed and by how much."""
     lines = []
@@ -599,6 +662,7 @@ def write_report(summaries: Sequence[dict], docs: Path, source: str) -> Path:
              "Wall times are the planner's own (CEM-MD search + polish + physics check; solver builds in the "
              "worker pool happen in the set's first runs).", "",
              "## Success rate and timing", "", *results_table(groups), "",
+             *continuous_section(groups),
              "## Against the paper", "",
              *(paper_comparison(groups) or ["No set with a paper target was run."]), "",
              *ablation_section(groups), *violated_groups_section(groups), *machine_section(summaries),
