@@ -14,7 +14,7 @@ check (``verify.py``) holds the TO to: ``displacement(h)`` = ``h v_k + h^2 (a_k 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import pinocchio as pin
@@ -106,38 +106,34 @@ def _substeps(h: float, step_s: float) -> int:
     return max(1, math.ceil(h / step_s - 1e-9))
 
 
-def _integrate(kin: _Kinematics, trajectory: Trajectory, step_s: float) -> _Samples:
+def _integrate_interval(kin: _Kinematics, trajectory: Trajectory, k: int, step_s: float) -> _Samples:
+    """Interval ``k`` from node ``k`` under its own controls; the closed forms give v, and q by sub-steps."""
     model, data = kin.model, kin.data
-    dt = np.diff(trajectory.times)
-    interval, points, spheres, vs, accs, wrenches, end_q, end_v = [], [], [], [], [], [], [], []
-    for k, h in enumerate(dt):
-        a0, a1, f0, f1 = interval_controls(trajectory, k)
-        tau = np.linspace(0.0, h, _substeps(h, step_s) + 1)
-        v = trajectory.v[k] + velocity_increment(a0, a1, h, tau)
-        step = np.diff(displacement(trajectory.v[k], a0, a1, h, tau), axis=0)
-        s = (tau / h)[:, None]
-        acc = a0 + s * (a1 - a0)
-        force = f0 + s[:, :, None] * (f1 - f0)
-        q = trajectory.q[k]
-        for j in range(len(tau)):
-            if j:
-                q = pin.integrate(model, q, step[j - 1])
-            pin.forwardKinematics(model, data, q)
-            fext = external_forces(model, data, kin.contact_ids, force[j])
-            wrenches.append(pin.rnea(model, data, q, v[j], acc[j], fext)[:6].copy())
-            points.append(kin.points())
-            spheres.append(kin.sphere_centres())
-        interval.append(np.full(len(tau), k))
-        vs.append(v)
-        accs.append(acc)
-        end_q.append(q)
-        end_v.append(v[-1])
-    nv, n_ee = model.nv, len(kin.contact_ids)
-    return _Samples(np.concatenate(interval) if interval else np.zeros(0, int),
-                    np.array(points).reshape(-1, n_ee, 3), np.array(spheres).reshape(-1, len(kin.sphere_ids), 3),
-                    np.concatenate(vs) if vs else np.zeros((0, nv)), np.concatenate(accs) if accs else np.zeros((0, nv)),
-                    np.array(wrenches).reshape(-1, 6), np.array(end_q).reshape(-1, model.nq),
-                    np.array(end_v).reshape(-1, nv))
+    h = float(trajectory.times[k + 1] - trajectory.times[k])
+    a0, a1, f0, f1 = interval_controls(trajectory, k)
+    tau = np.linspace(0.0, h, _substeps(h, step_s) + 1)
+    v = trajectory.v[k] + velocity_increment(a0, a1, h, tau)
+    steps = np.diff(displacement(trajectory.v[k], a0, a1, h, tau), axis=0)
+    s = (tau / h)[:, None]
+    acc = a0 + s * (a1 - a0)
+    force = f0 + s[:, :, None] * (f1 - f0)
+    q = trajectory.q[k]
+    points, spheres, wrenches = [], [], []
+    for j in range(len(tau)):
+        if j:
+            q = pin.integrate(model, q, steps[j - 1])
+        pin.forwardKinematics(model, data, q)  # external_forces needs this q's joint placements
+        wrenches.append(pin.rnea(model, data, q, v[j], acc[j], external_forces(model, data, kin.contact_ids,
+                                                                               force[j]))[:6].copy())
+        points.append(kin.points())
+        spheres.append(kin.sphere_centres())
+    return _Samples(np.full(len(tau), k), np.array(points), np.array(spheres), v, acc,
+                    np.array(wrenches), q[None], v[-1:])
+
+
+def _integrate(kin: _Kinematics, trajectory: Trajectory, step_s: float) -> _Samples:
+    parts = [_integrate_interval(kin, trajectory, k, step_s) for k in range(len(trajectory.times) - 1)]
+    return _Samples(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(_Samples)))
 
 
 def _node_points_and_speeds(kin: _Kinematics, trajectory: Trajectory) -> tuple[np.ndarray, np.ndarray]:
@@ -205,8 +201,6 @@ def _node_defects(model: pin.Model, samples: _Samples, trajectory: Trajectory) -
     """Max gaps between each interval's integrated end and the next node: base position [m],
     full configuration (norm of the tangent difference), joint velocity [rad/s]."""
     nxt_q, nxt_v = trajectory.q[1:], trajectory.v[1:]
-    if not len(nxt_q):
-        return 0.0, 0.0, 0.0
     base = np.linalg.norm(samples.end_q[:, :3] - nxt_q[:, :3], axis=1)
     config = [np.linalg.norm(pin.difference(model, e, n)) for e, n in zip(samples.end_q, nxt_q)]
     joint_v = np.abs(samples.end_v[:, 6:] - nxt_v[:, 6:])
@@ -219,9 +213,7 @@ def _touchdown_speed(node_speeds: np.ndarray, trajectory: Trajectory) -> float:
     return float(np.where(onset, node_speeds[1:], 0.0).max(initial=0.0))
 
 
-def _ratio_stats(values: np.ndarray) -> tuple[float, float]:
-    if not values.size:
-        return 0.0, 0.0
+def _max_and_p95(values: np.ndarray) -> tuple[float, float]:
     return float(values.max()), float(np.percentile(values, 95))
 
 
@@ -234,12 +226,14 @@ def continuous_check(robot: RobotModel, environment: Environment, trajectory: Tr
     """
     if step_s <= 0:
         raise ValueError(f"step_s must be > 0, got {step_s}")
+    if len(trajectory.times) < 2:
+        raise ValueError(f"a trajectory needs at least 2 nodes, got {len(trajectory.times)}")
     kin = _Kinematics(robot)
     samples = _integrate(kin, trajectory, step_s)
     node_points, node_speeds = _node_points_and_speeds(kin, trajectory)
     weight = robot.mass * robot.gravity
-    force_max, force_p95 = _ratio_stats(np.linalg.norm(samples.base_wrench[:, :3], axis=1) / weight)
-    moment_max, moment_p95 = _ratio_stats(np.linalg.norm(samples.base_wrench[:, 3:], axis=1) / weight)
+    force_max, force_p95 = _max_and_p95(np.linalg.norm(samples.base_wrench[:, :3], axis=1) / weight)
+    moment_max, moment_p95 = _max_and_p95(np.linalg.norm(samples.base_wrench[:, 3:], axis=1) / weight)
     base_defect, config_defect, velocity_defect = _node_defects(kin.model, samples, trajectory)
     limited = np.isfinite(robot.v_limit[6:]) & (robot.v_limit[6:] > 0)
     velocity_ratio = np.abs(samples.v[:, 6:][:, limited]) / robot.v_limit[6:][limited]
