@@ -19,14 +19,16 @@ VENV_ABS     := $(abspath $(VENV))
 PY           := $(VENV_ABS)/bin/python
 LOCK         := requirements.lock
 BUILD_DIR    := $(ROOT)/build
-MSG_PKG      := msg_defs/tocsd_msgs
+# Interface packages built into the venv, in dependency order: tf2_msgs (the standard TFMessage, for
+# /tf; no registry carries a wheel of it), then the project's own tocsd_msgs.
+MSG_PKGS     := tf2_msgs tocsd_msgs
 PYTEST_ARGS  ?=
 
 # Stamps are keyed on content, so editing the lock or an interface file re-runs
 # exactly the steps that depend on it, and nothing else.
 sha = sha256sum | cut -c1-16
 LOCK_KEY  := $(shell cat $(LOCK) | $(sha))
-MSG_KEY   := $(shell { echo $(LOCK_KEY); find $(MSG_PKG) -type f ! -name '*~' | LC_ALL=C sort | xargs sha256sum; } | $(sha))
+MSG_KEY   := $(shell { echo $(LOCK_KEY); find msg_defs -type f ! -name '*~' | LC_ALL=C sort | xargs sha256sum; } | $(sha))
 PKG_KEY   := $(shell { echo $(LOCK_KEY); cat setup.py setup.cfg package.xml; } | $(sha))
 
 STAMP_VENV := $(VENV_ABS)/bin/python
@@ -68,20 +70,22 @@ $(STAMP_DEPS): $(LOCK) | $(STAMP_VENV)
 	touch $@
 
 $(STAMP_MSGS): $(STAMP_DEPS)
-	@echo ">> building tocsd_msgs into $(VENV) (CMake, build dir build/tocsd_msgs)"
-	rm -rf $(BUILD_DIR)/tocsd_msgs
 	mkdir -p $(BUILD_DIR)
 	export AMENT_PREFIX_PATH=$(VENV_ABS) PATH=$(VENV_ABS)/bin:$$PATH; \
-	  cmake -S $(MSG_PKG) -B $(BUILD_DIR)/tocsd_msgs \
+	for pkg in $(MSG_PKGS); do \
+	  echo ">> building $$pkg into $(VENV) (CMake, build dir build/$$pkg)"; \
+	  rm -rf $(BUILD_DIR)/$$pkg; \
+	  cmake -S msg_defs/$$pkg -B $(BUILD_DIR)/$$pkg \
 	    -DCMAKE_BUILD_TYPE=Release \
 	    -DCMAKE_INSTALL_PREFIX=$(VENV_ABS) -DCMAKE_PREFIX_PATH=$(VENV_ABS) \
-	    -DBUILD_TESTING=OFF -DPython3_EXECUTABLE=$(PY) > $(BUILD_DIR)/tocsd_msgs.configure.log 2>&1 \
-	    || { tail -n 40 $(BUILD_DIR)/tocsd_msgs.configure.log; exit 1; }; \
-	  cmake --build $(BUILD_DIR)/tocsd_msgs -j $$(nproc) > $(BUILD_DIR)/tocsd_msgs.build.log 2>&1 \
-	    || { tail -n 40 $(BUILD_DIR)/tocsd_msgs.build.log; exit 1; }; \
-	  cmake --install $(BUILD_DIR)/tocsd_msgs > $(BUILD_DIR)/tocsd_msgs.install.log 2>&1 \
-	    || { tail -n 40 $(BUILD_DIR)/tocsd_msgs.install.log; exit 1; }
-	env -i HOME="$$HOME" $(PY) -c 'import tocsd_msgs.msg, tocsd_msgs.srv, tocsd_msgs.action'
+	    -DBUILD_TESTING=OFF -DPython3_EXECUTABLE=$(PY) > $(BUILD_DIR)/$$pkg.configure.log 2>&1 \
+	    || { tail -n 40 $(BUILD_DIR)/$$pkg.configure.log; exit 1; }; \
+	  cmake --build $(BUILD_DIR)/$$pkg -j $$(nproc) > $(BUILD_DIR)/$$pkg.build.log 2>&1 \
+	    || { tail -n 40 $(BUILD_DIR)/$$pkg.build.log; exit 1; }; \
+	  cmake --install $(BUILD_DIR)/$$pkg > $(BUILD_DIR)/$$pkg.install.log 2>&1 \
+	    || { tail -n 40 $(BUILD_DIR)/$$pkg.install.log; exit 1; }; \
+	done
+	env -i HOME="$$HOME" $(PY) -c 'import tf2_msgs.msg, tocsd_msgs.msg, tocsd_msgs.srv, tocsd_msgs.action'
 	rm -f $(VENV_ABS)/.stamp-msgs-*
 	touch $@
 

@@ -65,8 +65,9 @@ def run_plan(args: argparse.Namespace) -> int:
     from tocsd_ros.core.params import load_scenario
     from tocsd_ros.core.planner import Planner, request_for_scenario
     from tocsd_ros.core.robot import load_robot
-    from tocsd_ros.io.recording import write_plan
     from tocsd_ros.io.render import render_plan, save_trajectory_files
+    from tocsd_ros.io.serialization import json_default
+    from tocsd_ros.ros.recorder import write_plan
     from tocsd_ros.progress import ProgressDisplay
 
     base = load_scenario(args.scenario)
@@ -87,7 +88,7 @@ def run_plan(args: argparse.Namespace) -> int:
         save_trajectory_files(result.trajectory, request.environment, out / "trajectory.npz")
         summary["trajectory_file"] = "trajectory.npz"
     summary["recording"] = str(write_plan(result, request, out))
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=json_default))
     if not args.no_figures and result.trajectory is not None:
         figures = render_plan(result, request.environment, load_robot(request.scenario.robot), out)
         print(f"figures: {', '.join(p.name for p in figures)}")
@@ -117,16 +118,6 @@ def _surfaces_file(path: Path | None, robot_name: str) -> tuple["Surface", ...]:
     return tuple(surface_from_dict(s, known) for s in spec["surfaces"])
 
 
-def _json_default(value: object) -> object:
-    import numpy as np
-
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (np.integer, np.floating)):
-        return value.item()
-    return str(value)
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     # SIGTERM unwinds like Ctrl-C, so worker pools and recordings are closed on the way out.
@@ -134,11 +125,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="tocsd", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     _plan_parser(sub)
-    for name, text in (("bench", "benchmarks: trajopt, pool, experiments, report"),
+    for name, text in (("bench", "benchmarks: trajopt, pool, experiments, report, load, shutdown"),
                        ("replay", "republish a recorded plan (.mcap) on ROS 2 topics"),
-                       ("render", "figures and HTML animation from a recorded plan (.mcap)")):
+                       ("render", "figures and HTML animation from a recorded plan (.mcap)"),
+                       ("recover", "rewrite a .mcap.partial left by a killed run as a valid, indexed .mcap"),
+                       ("call", "send a YAML task to the running planner node (PlanClient)")):
         sub.add_parser(name, help=text, add_help=False)
-    if argv and argv[0] in ("bench", "replay", "render"):
+    if argv and argv[0] in ("bench", "replay", "render", "recover", "call"):
         return _delegate(argv[0], argv[1:])
     args = parser.parse_args(argv)
     try:
@@ -157,9 +150,36 @@ def _delegate(command: str, rest: list[str]) -> int:
         from tocsd_ros.ros.replay_node import replay_main
 
         return replay_main(rest)
+    if command == "recover":
+        return recover_main(rest)
+    if command == "call":
+        from tocsd_ros.client import call_main
+
+        return call_main(rest)
     from tocsd_ros.io.render import render_main
 
     return render_main(rest)
+
+
+def recover_main(argv: list[str]) -> int:
+    """``tocsd recover FILE.mcap.partial [--out FILE.mcap]``."""
+    from tocsd_ros.io.recording import recover
+
+    parser = argparse.ArgumentParser(prog="tocsd recover", description="Rewrite a partial recording (left by a "
+                                     "killed planner) as a valid MCAP with summary and index.")
+    parser.add_argument("file", type=Path)
+    parser.add_argument("--out", type=Path, default=None, help="output (default: the name without .partial)")
+    args = parser.parse_args(argv)
+    if not args.file.is_file():
+        print(f"tocsd recover: no such file: {args.file}", file=sys.stderr)
+        return 2
+    try:
+        out, count = recover(args.file, args.out)
+    except Exception as exc:
+        print(f"tocsd recover: cannot recover {args.file}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    print(f"{out} ({count} messages)")
+    return 0
 
 
 if __name__ == "__main__":

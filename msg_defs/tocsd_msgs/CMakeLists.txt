@@ -17,6 +17,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PlannerOptions.msg"
   "msg/PlanProgress.msg"
   "msg/ContactSequence.msg"
+  "msg/PlanRequest.msg"
+  "msg/PlanResult.msg"
   "srv/PlanMotion.srv"
   "action/PlanMotion.action"
   DEPENDENCIES builtin_interfaces geometry_msgs std_msgs trajectory_msgs action_msgs

@@ -140,7 +140,7 @@ def _search_overrides(variant: Variant, seed: int, workers: int | None) -> dict:
 
 
 def _write_json_atomic(path: Path, data: dict) -> None:
-    from ..cli import _json_default
+    from ..io.serialization import json_default as _json_default
 
     # A run killed while writing must not leave a summary that resuming would take as finished.
     tmp = path.with_name(path.name + ".partial")
@@ -634,7 +634,7 @@ def ablation_figure(groups: Sequence[Group], path: Path) -> Path | None:
 
 def copy_runs(summaries: Sequence[dict], runs_dir: Path) -> int:
     """One JSON per run under ``runs/<set>[/<variant>]/seed_<k>.json``; returns how many were written."""
-    from ..cli import _json_default
+    from ..io.serialization import json_default as _json_default
 
     written = 0
     for s in summaries:

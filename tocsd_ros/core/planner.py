@@ -25,7 +25,7 @@ from .robot import load_robot
 from .schedule import ContactSchedule, decode_member, phase_from_dict, schedule_to_dicts
 from .trajopt import solve_schedule
 from .verify import physics_check
-from .workers import CandidateExecutor, EvalFailure, make_executor
+from .workers import CandidateExecutor, EvalFailure, add_interrupt_hook, make_executor
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,20 @@ def evaluate_candidate(payload: CandidatePayload) -> TrajOptResult:
                           robot_name=payload.robot, max_iterations=payload.max_iterations,
                           warm_start=payload.warm_start, penalty=payload.penalty,
                           stop_when_feasible=payload.stop_when_feasible, time_limit_s=payload.time_limit_s)
+
+
+def _interrupt_solves() -> None:
+    """Worker-side interrupt hook (cancel / time limit): the running Ipopt solve stops at its next iterate
+    and returns its least-violated one, through the iteration callback's wall-clock deadline."""
+    from . import trajopt
+
+    for built in list(getattr(trajopt, "_CACHE", {}).values()):
+        monitor = getattr(built, "monitor", None)
+        if monitor is not None:
+            monitor.deadline = float("-inf")
+
+
+add_interrupt_hook(_interrupt_solves)
 
 
 @dataclass
@@ -262,7 +276,8 @@ class _PlanRun:
             self._report(records[index])
 
         self.executor.evaluate(evaluate_candidate, [self._payload(s) for s in schedules], on_result=on_result,
-                               should_stop=lambda: self._stop_requested() or bool(self.best and self.best.feasible))
+                               should_stop=lambda: self._stop_requested() or bool(self.best and self.best.feasible),
+                               should_interrupt=self._stop_requested)
         return [records.get(i) for i in range(len(schedules))]
 
     def run(self) -> PlanResult:
@@ -299,7 +314,7 @@ class _PlanRun:
 
     def _polish(self) -> dict | None:
         """Re-solve the best candidate from its own solution with a larger budget; keep it if not worse."""
-        if self.best is None or not self.search.polish or self.stop_reason is ErrorCode.CANCELLED:
+        if self.best is None or not self.search.polish or self.stop_reason is not None or self._stop_requested():
             return None
         budget = self.scenario.trajopt.polish_iterations
         payload = self._payload(self.best.trajectory.schedule, budget, self.best.warm_start, polish=True)

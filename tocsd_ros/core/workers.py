@@ -49,6 +49,26 @@ SINGLE_THREAD_ENV: dict[str, str] = {
 _STOP_POLL_S = 0.05
 # Grace period for a worker to exit after the stop message before it is killed.
 _CLOSE_GRACE_S = 2.0
+# After an interrupt (SIGUSR1), how long a running candidate gets to return its best iterate before its
+# worker is killed and replaced (a solve still building its problem does not see the signal).
+INTERRUPT_GRACE_S = 1.0
+INTERRUPT_SIGNAL = signal.SIGUSR1
+_INTERRUPT_HOOKS: list[Callable[[], None]] = []
+
+
+def add_interrupt_hook(hook: Callable[[], None]) -> None:
+    """Register ``hook()`` to run in a worker process when the parent interrupts its running candidate
+    (e.g. make the solver's iteration callback stop at its next iterate). Modules register at import."""
+    if hook not in _INTERRUPT_HOOKS:
+        _INTERRUPT_HOOKS.append(hook)
+
+
+def _on_interrupt(signum: int, frame: object) -> None:
+    for hook in list(_INTERRUPT_HOOKS):
+        try:
+            hook()
+        except Exception:  # an interrupt must never take the worker down
+            pass
 
 OnResult = Callable[[int, Any], None]
 ShouldStop = Callable[[], bool]
@@ -75,12 +95,17 @@ class CandidateExecutor(Protocol):
         payloads: Sequence[Any],
         on_result: OnResult | None = None,
         should_stop: ShouldStop | None = None,
+        should_interrupt: ShouldStop | None = None,
     ) -> list[Any]:
         """Run ``fn`` on every payload; results in payload order, each ``fn``'s return value
         or an ``EvalFailure``. ``on_result(index, result)`` is called in the caller's thread
         exactly once per payload as it completes (failures and cancellations included).
         Once ``should_stop()`` returns true, payloads not yet started are not started and
-        get ``EvalFailure("cancelled")``; running ones finish."""
+        get ``EvalFailure("cancelled")``; running ones finish. Once ``should_interrupt()``
+        returns true, running ones are interrupted too (process pool: the interrupt hooks run
+        in the worker, whose ``fn`` then returns early; a worker that has not answered
+        ``INTERRUPT_GRACE_S`` later is replaced and its payload gets ``EvalFailure("cancelled")``);
+        payloads not yet started are cancelled as by ``should_stop``."""
         ...
 
     def close(self) -> None: ...
@@ -139,10 +164,11 @@ class SerialExecutor(_ExecutorBase):
         payloads: Sequence[Any],
         on_result: OnResult | None = None,
         should_stop: ShouldStop | None = None,
+        should_interrupt: ShouldStop | None = None,
     ) -> list[Any]:
         out = _Collector(len(payloads), on_result)
         for i, payload in enumerate(payloads):
-            if should_stop is not None and should_stop():
+            if (should_stop is not None and should_stop()) or (should_interrupt is not None and should_interrupt()):
                 result: Any = EvalFailure("cancelled")
             else:
                 try:
@@ -166,6 +192,7 @@ def _worker_main(
     ("ok", result), ("error", reason, detail). A ``None`` request means exit."""
     # Ctrl-C in the terminal reaches the whole process group; shutdown is the parent's call.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(INTERRUPT_SIGNAL, _on_interrupt)
     _die_with_parent()
     if initializer is not None:
         try:
@@ -230,6 +257,7 @@ class _Worker:
     ready: bool = False
     job: int | None = None  # payload index being evaluated
     deadline: float = float("inf")
+    interrupted: bool = False  # the running job was interrupted; a missed deadline = "cancelled"
 
 
 class ProcessExecutor(_ExecutorBase):
@@ -299,21 +327,28 @@ class ProcessExecutor(_ExecutorBase):
         payloads: Sequence[Any],
         on_result: OnResult | None = None,
         should_stop: ShouldStop | None = None,
+        should_interrupt: ShouldStop | None = None,
     ) -> list[Any]:
         if self._closed:
             raise RuntimeError("executor is closed")
         out = _Collector(len(payloads), on_result)
         pending = deque(range(len(payloads)))
+        interrupted = False
         try:
             while pending or self._busy():
-                if pending and should_stop is not None and should_stop():
+                if not interrupted and should_interrupt is not None and should_interrupt():
+                    interrupted = True
+                    self._interrupt_running()
+                if pending and (interrupted or (should_stop is not None and should_stop())):
                     while pending:
                         out.put(pending.popleft(), EvalFailure("cancelled"))
                 for slot, worker in enumerate(self._pool):
                     if pending and worker.ready and worker.job is None:
                         self._submit(slot, fn, pending, payloads, out)
                 if pending or self._busy():
-                    self._wait(out, poll=should_stop is not None and bool(pending))
+                    poll = (should_stop is not None and bool(pending)) or (
+                        should_interrupt is not None and not interrupted)
+                    self._wait(out, poll=poll)
         finally:
             # Only reached with jobs in flight if on_result/should_stop raised: their late
             # replies would be mistaken for the next call's results, so drop those workers.
@@ -324,6 +359,18 @@ class ProcessExecutor(_ExecutorBase):
 
     def _busy(self) -> bool:
         return any(w.job is not None for w in self._pool)
+
+    def _interrupt_running(self) -> None:
+        """Signal every worker with a job to stop it early; give each INTERRUPT_GRACE_S to answer."""
+        end = time.monotonic() + INTERRUPT_GRACE_S
+        for w in self._pool:
+            if w.job is not None and not w.interrupted:
+                w.interrupted = True
+                w.deadline = min(w.deadline, end)
+                try:
+                    os.kill(w.process.pid, INTERRUPT_SIGNAL)  # this child's PID only
+                except (ProcessLookupError, TypeError):
+                    pass  # already gone: its sentinel reports it
 
     def _submit(
         self,
@@ -347,6 +394,7 @@ class ProcessExecutor(_ExecutorBase):
             self._replace(slot)
             return
         worker.job = index
+        worker.interrupted = False
         worker.deadline = time.monotonic() + self.timeout_s if self.timeout_s else float("inf")
 
     def _wait(self, out: _Collector, poll: bool) -> None:
@@ -365,7 +413,7 @@ class ProcessExecutor(_ExecutorBase):
         now = time.monotonic()
         for slot, w in enumerate(self._pool):
             if w.job is not None and now >= w.deadline:
-                out.put(w.job, EvalFailure("timeout"))
+                out.put(w.job, EvalFailure("cancelled" if w.interrupted else "timeout"))
                 w.job = None
                 self._replace(slot)
 
@@ -386,7 +434,7 @@ class ProcessExecutor(_ExecutorBase):
                     f"worker process exited during start-up (exit code {worker.process.exitcode})"
                 )
             if worker.job is not None:
-                out.put(worker.job, EvalFailure("crashed"))
+                out.put(worker.job, EvalFailure("cancelled" if worker.interrupted else "crashed"))
                 worker.job = None
             self._replace(slot)
             return
@@ -398,6 +446,7 @@ class ProcessExecutor(_ExecutorBase):
         elif worker.job is not None:
             result = message[1] if kind == "ok" else EvalFailure(message[1], message[2])
             index, worker.job, worker.deadline = worker.job, None, float("inf")
+            worker.interrupted = False
             out.put(index, result)
 
     def close(self) -> None:
@@ -484,6 +533,7 @@ class DaskExecutor(_ExecutorBase):
         payloads: Sequence[Any],
         on_result: OnResult | None = None,
         should_stop: ShouldStop | None = None,
+        should_interrupt: ShouldStop | None = None,
     ) -> list[Any]:
         import asyncio  # distinct TimeoutError before Python 3.11 (ROS 2 Humble)
 
@@ -495,7 +545,13 @@ class DaskExecutor(_ExecutorBase):
         running: dict[Any, tuple[int, float]] = {}  # future -> (index, deadline)
         try:
             while pending or running:
-                if pending and should_stop is not None and should_stop():
+                if should_interrupt is not None and should_interrupt():
+                    for future, (index, _deadline) in list(running.items()):
+                        del running[future]
+                        future.cancel()  # a dask task cannot be interrupted: abandoned, reported as cancelled
+                        out.put(index, EvalFailure("cancelled"))
+                if pending and (should_stop is not None and should_stop()
+                                or should_interrupt is not None and should_interrupt()):
                     while pending:
                         out.put(pending.popleft(), EvalFailure("cancelled"))
                 while pending and len(running) < self.workers:

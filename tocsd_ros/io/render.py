@@ -14,14 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.environment import Environment, surface_from_dict, surface_to_dict
+from ..core.environment import Environment
 from ..core.errors import PlanningError
 from ..core.planner import PlanResult, request_for_scenario
 from ..core.result import Trajectory
 from ..core.robot import RobotModel, load_robot
-from ..core.schedule import phase_from_dict
-
-ARRAY_FIELDS = ("times", "q", "v", "a", "forces", "tau", "contact", "surface")
+from .serialization import TRAJECTORY_ARRAYS as ARRAY_FIELDS
+from .serialization import environment_from_dict, environment_to_dict, schedule_from_dicts, schedule_to_dicts
 
 
 def save_trajectory_files(trajectory: Trajectory, environment: Environment, npz_path: Path) -> tuple[Path, Path]:
@@ -32,9 +31,9 @@ def save_trajectory_files(trajectory: Trajectory, environment: Environment, npz_
     np.savez_compressed(npz_path, **arrays)
     meta = {"joint_names": list(trajectory.joint_names), "end_effectors": list(trajectory.end_effectors),
             "surface_names": list(trajectory.surface_names),
-            "schedule": [dict(p.as_dict(), fixed=p.fixed) for p in trajectory.schedule],
-            "environment": {"preset": environment.preset,
-                            "surfaces": [surface_to_dict(s) for s in environment.surfaces]}}
+            "schedule": schedule_to_dicts(trajectory.schedule),
+            "control_interpolation": trajectory.control_interpolation,
+            "environment": environment_to_dict(environment)}
     json_path = npz_path.with_suffix(".json")
     json_path.write_text(json.dumps(meta, indent=1))
     return npz_path, json_path
@@ -48,11 +47,11 @@ def load_trajectory_files(npz_path: Path) -> tuple[Trajectory, Environment]:
         arrays = {k: np.asarray(data[k], dtype=np.float64 if data[k].dtype.kind == "f" else data[k].dtype)
                   for k in ARRAY_FIELDS}
     ee = meta["end_effectors"]
-    schedule = tuple(phase_from_dict(p, ee, fixed=bool(p.get("fixed", False))) for p in meta["schedule"])
-    env_spec = meta["environment"]
-    environment = Environment(env_spec["preset"], tuple(surface_from_dict(s) for s in env_spec["surfaces"]))
+    schedule = schedule_from_dicts(meta["schedule"], ee)
+    environment = environment_from_dict(meta["environment"])
     trajectory = Trajectory(**arrays, joint_names=meta["joint_names"], end_effectors=ee,
-                            surface_names=meta["surface_names"], schedule=schedule)
+                            surface_names=meta["surface_names"], schedule=schedule,
+                            control_interpolation=meta.get("control_interpolation", "zero_order_hold"))
     return trajectory, environment
 
 
@@ -71,11 +70,13 @@ def render_plan(result: PlanResult, environment: Environment, robot: RobotModel,
 
 def _environment_for_recording(path: Path, result: PlanResult) -> Environment:
     """The recorded environment; without one (older recordings), the environment of the named scenario."""
-    from . import recording
+    from .recording import load_plan_environment
 
-    loader = getattr(recording, "load_plan_environment", None)  # not in every recording.py version
-    if loader is not None:
-        return loader(path)
+    recorded = load_plan_environment(path)
+    if recorded is not None:
+        return recorded
+    print(f"tocsd render: {path} records no environment; drawing the {result.scenario!r} scenario's preset",
+          file=sys.stderr)
     return request_for_scenario(result.scenario).environment
 
 

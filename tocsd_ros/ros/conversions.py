@@ -30,7 +30,7 @@ from ..core.params import SearchSettings, TaskGoal, load_scenario, validate_goal
 from ..core.planner import PlanRequest, PlanResult, Progress
 from ..core.result import Trajectory
 from ..core.robot import known_robots, load_robot
-from ..io import recording
+from . import messages
 
 CUSTOM_SCENARIO = "custom"
 MAX_WORKERS = 256
@@ -90,37 +90,37 @@ def dict_to_msg(cls: type, values: Mapping[str, Any]) -> Any:
 def joint_trajectory_msg(traj: Trajectory, stamp_ns: int = 0) -> Any:
     from trajectory_msgs.msg import JointTrajectory
 
-    return dict_to_msg(JointTrajectory, recording.joint_trajectory_dict(traj, stamp_ns))
+    return dict_to_msg(JointTrajectory, messages.joint_trajectory_dict(traj, stamp_ns))
 
 
 def base_trajectory_msg(traj: Trajectory, stamp_ns: int = 0) -> Any:
     from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-    return dict_to_msg(MultiDOFJointTrajectory, recording.base_trajectory_dict(traj, stamp_ns))
+    return dict_to_msg(MultiDOFJointTrajectory, messages.base_trajectory_dict(traj, stamp_ns))
 
 
 def contact_phases_msg(schedule: list[dict]) -> list:
     from tocsd_msgs.msg import ContactPhase
 
-    return [dict_to_msg(ContactPhase, d) for d in recording.contact_phase_dicts(schedule)]
+    return [dict_to_msg(ContactPhase, d) for d in messages.contact_phase_dicts(schedule)]
 
 
 def contact_sequence_msg(plan_id: str, schedule: list[dict], stamp_ns: int = 0) -> Any:
     from tocsd_msgs.msg import ContactSequence
 
-    return dict_to_msg(ContactSequence, recording.contact_sequence_dict(plan_id, schedule, stamp_ns))
+    return dict_to_msg(ContactSequence, messages.contact_sequence_dict(plan_id, schedule, stamp_ns))
 
 
 def progress_msg(progress: Progress) -> Any:
     from tocsd_msgs.msg import PlanProgress
 
-    return dict_to_msg(PlanProgress, recording.progress_dict(progress))
+    return dict_to_msg(PlanProgress, messages.progress_dict(progress))
 
 
 def fill_response(response: Any, result: PlanResult | None, code: ErrorCode, message: str, plan_id: str = "",
                   recording_path: str = "", stamp_ns: int = 0) -> Any:
     """Set the PlanMotion response (or action result) fields in place; returns it."""
-    filled = dict_to_msg(type(response), recording.response_dict(result, code, message, plan_id, recording_path,
+    filled = dict_to_msg(type(response), messages.response_dict(result, code, message, plan_id, recording_path,
                                                                  stamp_ns))
     for name in type(response).get_fields_and_field_types():
         setattr(response, name, getattr(filled, name))
@@ -208,7 +208,8 @@ def plan_request_from_msg(request: Any, default_robot: str = "talos",
     scenario = dataclasses.replace(scenario, robot=robot_name)
     robot = load_robot(robot_name)
     surfaces = [make_surface(s["name"], _vec(s["origin"]), _vec(s["normal"]), _vec(s["axis_u"]), s["half_length_u"],
-                             s["half_length_v"], s["friction"], s["allowed_end_effectors"], robot.ee_names)
+                             s["half_length_v"], s["friction"], s["allowed_end_effectors"], robot.ee_names,
+                             thickness=s.get("thickness", 0.0))
                 for s in fields["environment"]["surfaces"]]
     environment: Environment = make_environment(preset, surfaces, robot.ee_names)
     return PlanRequest(scenario, environment, _goal(fields["goal"], scenario.goal))

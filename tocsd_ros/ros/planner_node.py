@@ -21,8 +21,10 @@ One worker pool lives as long as the node, so solvers built in the workers are r
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import threading
+import time
 import traceback
 from pathlib import Path
 from typing import Any, Callable
@@ -32,6 +34,7 @@ import yaml
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from tocsd_msgs.action import PlanMotion as PlanMotionAction
@@ -44,14 +47,15 @@ from ..core.params import SearchSettings
 from ..core.planner import Planner, PlanResult
 from ..core.robot import config_dir, load_robot
 from ..core.workers import make_executor
-from ..io.recording import PlanRecorder, environment_json
 from . import conversions
+from .recorder import PlanRecorder
 
 NODE_NAME = "tocsd_planner"
 QUEUE_POLICIES = ("reject", "queue")
 OPTION_PARAMETERS = ("population_size", "elites", "max_iterations", "free_phases", "max_solver_iterations",
                      "time_limit")
-SHUTDOWN_GRACE_S = 10.0  # how long a running plan gets to stop between candidates at shutdown
+SHUTDOWN_GRACE_S = 6.0  # how long a running plan gets to stop (its candidate is interrupted) at shutdown
+EXIT_DEADLINE_S = 9.0  # from the signal to the process exit, whatever happens
 _POLL_S = 0.1
 
 
@@ -218,7 +222,7 @@ class PlannerNode(Node):
             self.get_logger().error(f"plan {plan_id} failed: {message}\n{traceback.format_exc()}")
         path = ""
         try:
-            recorder.result(result, code, message, {"environment": environment_json(plan_request.environment)})
+            recorder.result(result, code, message)
             path = str(recorder.close())
         except Exception as exc:  # the plan stands even if its recording failed
             self.get_logger().error(f"plan {plan_id}: recording failed ({exc}); partial file "
@@ -234,7 +238,6 @@ class PlannerNode(Node):
         return response
 
     def _shutting_down(self) -> bool:
-        # The signal handler shuts the context down before main() gets to shutdown(): check both.
         return self._stopping.is_set() or not self.context.ok()
 
     def _publish(self, publisher: Any, msg: Any) -> None:
@@ -250,36 +253,103 @@ class PlannerNode(Node):
             if not self._shutting_down():  # lost the race with the signal handler: fine, else a real error
                 raise
 
-    def shutdown(self) -> None:
-        """Stop a running plan (between candidates), then close the worker pool."""
+    def shutdown(self) -> bool:
+        """Stop a running plan (its candidate is interrupted, queued requests give up), close the worker
+        pool. True if everything stopped in time."""
         self._stopping.set()
-        if not self.slot.wait_idle(SHUTDOWN_GRACE_S):
+        clean = self.slot.wait_idle(SHUTDOWN_GRACE_S)
+        if not clean:
             self.get_logger().warning("a plan is still running; closing the worker pool under it")
         self.pool.close()
-        self.slot.wait_idle(SHUTDOWN_GRACE_S)
+        return self.slot.wait_idle(1.0) and clean
+
+
+def report_partial_recordings(logger: Any, directory: Path) -> list[Path]:
+    """Log the ``.partial`` recordings a killed run left behind, with the command that repairs them."""
+    from ..io.recording import find_partial_recordings
+
+    found = find_partial_recordings(directory)
+    for path in found:
+        logger.warning(f"partial recording from an interrupted run: {path} "
+                       f"(recover it with: tocsd recover {path})")
+    return found
+
+
+class _StopSignal:
+    """SIGINT/SIGTERM handling owned by the node, not by rclpy.
+
+    Root cause of the shutdown hang: rclpy's own handler (Jazzy) triggers the executor's signal guard
+    condition and shuts the context down from a separate thread. When the executor wakes on the guard
+    condition before the context is marked shut down, it sees ``context.ok()``, waits again, and nothing
+    wakes it any more: ``executor.spin()`` stays blocked until a second signal. Here rclpy installs no
+    handler; the Python handler only sets an event that the main thread polls between short
+    ``spin_once`` calls, and the main thread then shuts everything down in order."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.received_at: float | None = None
+        self.signals: list[int] = []
+
+    def install(self) -> None:
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, self._handler)
+
+    def _handler(self, signum: int, _frame: Any) -> None:
+        self.signals.append(signum)
+        if self.received_at is None:
+            self.received_at = time.monotonic()
+        self.event.set()
+
+
+def _hard_exit_after(seconds: float, code: int) -> threading.Timer:
+    """Last resort: exit even if some thread is stuck (the recording is closed by then or lost anyway)."""
+    def fire() -> None:
+        sys.stderr.write(f"tocsd_planner: shutdown took more than {seconds:.0f} s; exiting now\n")
+        sys.stderr.flush()
+        os._exit(code)
+
+    timer = threading.Timer(seconds, fire)
+    timer.daemon = True
+    timer.start()
+    return timer
 
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=sys.argv if argv is None else argv)
+    stop = _StopSignal()
+    stop.install()
+    rclpy.init(args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO)
     node: PlannerNode | None = None
     executor: MultiThreadedExecutor | None = None
+    code = 0
     try:
         node = PlannerNode()
+        report_partial_recordings(node.get_logger(), node.recording_dir)
         # One thread per possibly waiting request, plus the running plan and the graph/cancel work.
         executor = MultiThreadedExecutor(num_threads=node.slot.max_queue + 4)
         executor.add_node(node)
-        executor.spin()
+        while not stop.event.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=_POLL_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception as exc:  # start-up failure (bad parameter, pool that cannot start)
+        sys.stderr.write(f"tocsd_planner: {type(exc).__name__}: {exc}\n{traceback.format_exc()}")
+        code = 1
     finally:
+        started = stop.received_at or time.monotonic()
+        _hard_exit_after(max(1.0, EXIT_DEADLINE_S - (time.monotonic() - started)), 1)
         if node is not None:
-            node.shutdown()
+            if stop.event.is_set():
+                node.get_logger().info("signal received: stopping the running plan, the queue and the workers")
+            if not node.shutdown():
+                code = code or 1
         if executor is not None:
-            executor.shutdown(timeout_sec=SHUTDOWN_GRACE_S)
+            executor.shutdown(timeout_sec=1.0)
+            executor._executor.shutdown(wait=False, cancel_futures=True)  # threads still in a callback
         if node is not None:
+            node.get_logger().info("stopped")
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return code
 
 
 if __name__ == "__main__":

@@ -12,5 +12,8 @@ float64 half_length_u
 float64 half_length_v
 # Coulomb friction coefficient.
 float64 friction
+# Thickness [m]: 0 = a half-space (nothing goes below the surface where its patch covers; today's
+# semantics); > 0 = a solid, the patch extruded by this depth against the normal (a rail, a slab).
+float64 thickness
 # End effectors allowed to touch this surface; empty means all of them.
 string[] allowed_end_effectors

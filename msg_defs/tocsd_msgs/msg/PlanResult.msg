@@ -1,0 +1,21 @@
+# The outcome of a plan as recorded (/tocsd/result): the fields of PlanMotion's response / action result.
+int16 SUCCESS=0
+int16 INVALID_REQUEST=1
+int16 UNKNOWN_ROBOT=2
+int16 UNKNOWN_ENVIRONMENT=3
+int16 NO_FEASIBLE_PLAN=4
+int16 TIMEOUT=5
+int16 CANCELLED=6
+int16 BUSY=7
+int16 INTERNAL_ERROR=8
+int16 error_code
+string message
+bool feasible
+int32 violations
+trajectory_msgs/JointTrajectory joint_trajectory
+trajectory_msgs/MultiDOFJointTrajectory base_trajectory
+ContactPhase[] contact_sequence
+float64 planning_time
+uint32 cem_iterations
+string recording_path
+string plan_id
