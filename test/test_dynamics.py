@@ -107,8 +107,7 @@ def test_rnea_matches_pinocchio(case):
 
 
 def test_contact_kinematics(case):
-    pos = case.wb.contact_positions_function()
-    rot = case.wb.contact_rotations_function()
+    poses = case.wb.contact_poses_function()
     vel = case.wb.contact_velocities_function()
     for q, v, _, _ in case.states:
         pin.forwardKinematics(case.model, case.data, q, v)
@@ -118,8 +117,9 @@ def test_contact_kinematics(case):
         Rc = np.hstack([case.data.oMf[i].rotation for i in fids])
         V = np.stack([pin.getFrameVelocity(case.model, case.data, i,
                                            pin.LOCAL_WORLD_ALIGNED).linear for i in fids], axis=1)
-        assert close(pos(*case.base(q)), P)
-        assert close(rot(*case.base(q)), Rc)
+        positions, rotations = poses(*case.base(q))
+        assert close(positions, P)
+        assert close(rotations, Rc)
         assert close(vel(*case.base(q), v), V)
 
 
@@ -165,7 +165,7 @@ def test_half_sitting_feet_on_ground():
     model = load_talos()
     wb = WholeBodyDynamics(model, TALOS_CONTACTS)
     q0 = model.referenceConfigurations['half_sitting']
-    P = np_(wb.contact_positions_function()(*Case.base(q0)))
+    P = np_(wb.contact_poses_function()(*Case.base(q0))[0])
     assert np.abs(P[2, :2]).max() < 1e-5
     assert np.allclose(P[1, :2], [0.085, -0.085], atol=1e-3)
     # at rest without contact forces the base force, seen in the world, holds the whole weight

@@ -328,29 +328,18 @@ class WholeBodyDynamics:
         tau = self.rnea_function()(quat_to_rotation(q[3:7]), q[0:3], q[7:], v, a, F)
         return ca.Function('rnea_q', [q, v, a, F], [tau], ['q', 'v', 'a', 'F'], ['tau'])
 
-    def contact_positions_function(self) -> ca.Function:
-        """contact_positions: (R, p, qj) -> P (3 x n_contacts), world origins of the frames."""
-        return self._cached('contact_positions', self._build_contact_positions)
+    def contact_poses_function(self) -> ca.Function:
+        """contact_poses: (R, p, qj) -> (P 3 x n, [R_0, R_1, ...] 3 x 3n): positions and rotations in one pass."""
+        return self._cached('contact_poses', self._build_contact_poses)
 
-    def _build_contact_positions(self) -> ca.Function:
+    def _build_contact_poses(self) -> ca.Function:
         R, p, qj = self._symbols()
         poses = self._world_poses(R, p, self._trig(qj), qj, self._contact_joint)
-        cols = [ca.mtimes(poses[jid][0], ca.DM(pl.translation)) + poses[jid][1]
-                for jid, pl in zip(self._contact_joint, self._contact_placement)]
-        return ca.Function('contact_positions', [R, p, qj], [ca.horzcat(*cols)],
-                           ['R', 'p', 'qj'], ['P'])
-
-    def contact_rotations_function(self) -> ca.Function:
-        """contact_rotations: (R, p, qj) -> [R_0, R_1, ...] (3 x 3 n_contacts), world rotations."""
-        return self._cached('contact_rotations', self._build_contact_rotations)
-
-    def _build_contact_rotations(self) -> ca.Function:
-        R, p, qj = self._symbols()
-        poses = self._world_poses(R, p, self._trig(qj), qj, self._contact_joint)
-        blocks = [ca.mtimes(poses[jid][0], ca.DM(pl.rotation))
-                  for jid, pl in zip(self._contact_joint, self._contact_placement)]
-        return ca.Function('contact_rotations', [R, p, qj], [ca.horzcat(*blocks)],
-                           ['R', 'p', 'qj'], ['Rc'])
+        placed = [(poses[jid][0], poses[jid][1], pl) for jid, pl in zip(self._contact_joint, self._contact_placement)]
+        positions = [ca.mtimes(R_j, ca.DM(pl.translation)) + p_j for R_j, p_j, pl in placed]
+        rotations = [ca.mtimes(R_j, ca.DM(pl.rotation)) for R_j, _, pl in placed]
+        return ca.Function('contact_poses', [R, p, qj], [ca.horzcat(*positions), ca.horzcat(*rotations)],
+                           ['R', 'p', 'qj'], ['P', 'Rc'])
 
     def contact_velocities_function(self) -> ca.Function:
         """contact_velocities: (R, p, qj, v) -> 3 x n_contacts world-aligned linear velocities."""

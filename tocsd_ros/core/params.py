@@ -65,7 +65,7 @@ class TrajOptSettings:
     # A candidate whose iterations stall in inertia corrections (seen: 8 s per iteration) is judged on
     # its least-violated iterate after this long, so one bad sequence cannot hold a plan for minutes.
     candidate_time_limit_s: float = 60.0
-    nodes_per_free_phase: int = 4
+    nodes_per_free_phase: int = 6
     fixed_phase_dt: float = 0.1  # nominal step of the scenario's fixed phases
     violation_tolerance: float = 1e-5
     # Regularisation (dimensionless; forces in body weights, see transcription): small, keeps the
@@ -74,6 +74,8 @@ class TrajOptSettings:
     weight_force: float = 1e-2
     weight_posture: float = 1e-2
     weight_base_velocity: float = 1e-3
+    # Penalises |a_{k+1} - a_k|^2 / h: smooth controls keep the dynamics residual small between nodes.
+    weight_control_rate: float = 1e-4
     linear_solver: str = "mumps"
     mu_strategy: str = "adaptive"  # Ipopt barrier update: "adaptive" or "monotone"
     mu_init: float = 0.1

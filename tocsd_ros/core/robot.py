@@ -127,6 +127,32 @@ class RobotModel:
         raise PlanningError(ErrorCode.INVALID_REQUEST,
                             f"unknown end-effector {name!r} for robot {self.name!r}; allowed: {self.ee_names}")
 
+    @property
+    def body_names(self) -> list[str]:
+        """Bodies kept clear of surfaces: the end-effector points, then the collision spheres."""
+        return self.ee_names + [sphere.name for sphere in self.collision_spheres]
+
+    @property
+    def body_radii(self) -> np.ndarray:
+        return np.array([0.0] * len(self.end_effectors) + [sphere.radius for sphere in self.collision_spheres])
+
+    @property
+    def body_owner(self) -> list[int]:
+        """Index of the end-effector whose limb carries each body (-1: none)."""
+        names = self.ee_names
+        return list(range(len(names))) + [names.index(sphere.end_effector) if sphere.end_effector else -1
+                                          for sphere in self.collision_spheres]
+
+    def body_positions(self, q: np.ndarray) -> np.ndarray:
+        """World positions (n_bodies, 3) of the end-effector points and collision-sphere centres."""
+        data = self.model.createData()
+        pin.framesForwardKinematics(self.model, data, q)
+        points = [data.oMf[self.model.getFrameId(e.frame)].translation for e in self.end_effectors]
+        for sphere in self.collision_spheres:
+            placement = data.oMf[self.model.getFrameId(sphere.frame)]
+            points.append(placement.act(np.asarray(sphere.offset, float)))
+        return np.array(points)
+
     def frame_placements(self, q: np.ndarray) -> list[pin.SE3]:
         """World placements of the end-effector frames at configuration ``q``."""
         data = self.model.createData()

@@ -9,9 +9,19 @@ Surface choice (stated, not searched): a phase may pin the surface per end-effec
 a scenario); otherwise an end-effector that stays in contact keeps its surface, and a new contact goes
 to the allowed surface nearest to the end-effector's *reference point* at the phase start. The
 reference point starts at the end-effector's initial position, follows the base's reference motion
-(straight line from start to goal), and is re-anchored onto each assigned surface. Guards (no
-penetration) are active against every allowed surface whose patch covers the end-effector's home
-point (its initial position carried along the base's reference line), except where it sticks.
+(straight line from start to goal), and is re-anchored onto each assigned surface.
+
+Node counts: a fixed phase gets ``round(duration / fixed_phase_dt)`` intervals, a searched phase
+``nodes_per_free_phase`` (the step then follows the sampled duration: with the scenario's longest
+phase over that count as the coarsest step), so every candidate of a scenario has one shape.
+
+Contacts on the nodes (first-order-hold forces): a stance covers the intervals of its phases; its
+first node (touchdown) puts the point on the surface patch at rest, every stance interval keeps the
+point where it was, and the force may be non-zero only on nodes inside the stance (it ramps from and to
+zero over the first and last interval). Clearance: every body (end-effector points and the robot's
+collision spheres) keeps out of every solid, and above every thin surface whose patch covers its home
+point (its initial position carried along the base's reference line), at the nodes and at the
+interval midpoints; a limb is not kept from the surface its end-effector touches.
 """
 from __future__ import annotations
 
@@ -23,7 +33,6 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from . import lie
 from .environment import Environment
 from .errors import ErrorCode, PlanningError
 from .guess import finite_difference_motion, kinematic_guess
@@ -32,10 +41,10 @@ from .result import SolveStats, Trajectory, TrajOptResult
 from .robot import RobotModel, load_robot
 from .schedule import ContactSchedule
 from .codegen import compile_functions
-from .transcription import Layout, ProblemShape, build_nlp
+from .transcription import PARAMETERIZATIONS, BaseParameterization, Layout, ProblemShape, build_nlp
 
-GUARD_MARGIN = 0.05  # m: a guard covers its patch plus this margin
-GUARD_BLOCK = 4
+GUARD_MARGIN = 0.05  # m: a thin surface guards its patch plus this margin
+SURFACE_BLOCK = 4
 INF = np.inf
 
 
@@ -142,9 +151,9 @@ def intervals_for(schedule: ContactSchedule, settings: TrajOptSettings) -> tuple
 
 def shape_for(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
               settings: TrajOptSettings) -> ProblemShape:
-    # Guard slots come in blocks of four so environments with a similar surface count share one
+    # Surface slots come in blocks of four so environments with a similar surface count share one
     # built (and compiled) problem; unused slots stay inactive.
-    slots = GUARD_BLOCK * math.ceil(len(environment.surfaces) / GUARD_BLOCK)
+    slots = SURFACE_BLOCK * math.ceil(len(environment.surfaces) / SURFACE_BLOCK)
     return ProblemShape(robot.name, settings.parameterization, intervals_for(schedule, settings), slots)
 
 
@@ -207,18 +216,46 @@ def initial_configuration(robot: RobotModel, environment: Environment, assignmen
 
 @dataclass
 class CandidateNodes:
-    """What a candidate's schedule means on the NLP's nodes."""
+    """What a candidate's schedule means on the NLP's nodes and intervals.
+
+    A node belongs to a stance when an adjacent interval is in contact: the touchdown and lift-off
+    nodes carry the contact geometry, but with first-order-hold forces their force must be zero (the
+    force ramps up over the first stance interval and down over the last)."""
     times: np.ndarray  # (K+1,)
     dt: np.ndarray  # (n_phases,) step of each phase
-    node_surface: np.ndarray  # (K+1, E) surface index, -1 = free
+    interval_surface: np.ndarray  # (K, E) surface index per interval, -1 = free
+    node_surface: np.ndarray  # (K+1, E) surface index per node, -1 = free
     targets: np.ndarray  # (n_phases, E, 3) contact points aimed at by the initial guess
     q0: np.ndarray  # initial configuration
     displacement: np.ndarray  # goal displacement of the base
-    home: np.ndarray  # (K+1, E, 3) end-effector home points (reference posture along the base line)
+    home: np.ndarray  # (K+1, B, 3) body home points (reference posture along the base line)
+    home_mid: np.ndarray  # (K, B, 3) the same at interval midpoints
 
     @property
     def in_contact(self) -> np.ndarray:
         return self.node_surface >= 0
+
+    @property
+    def sticking(self) -> np.ndarray:
+        """(K, E): the interval is a stance on one surface from its first node to its last."""
+        s = self.interval_surface
+        return (s >= 0) & (self.node_surface[:-1] == s) & (self.node_surface[1:] == s)
+
+    @property
+    def onset(self) -> np.ndarray:
+        """(K+1, E): a node where a contact begins (not carried over from the previous interval)."""
+        carried = np.zeros_like(self.in_contact)
+        carried[1:] = self.sticking
+        return self.in_contact & ~carried
+
+    @property
+    def force_free(self) -> np.ndarray:
+        """(K+1, E): nodes whose force may be non-zero: every adjacent interval is a stance."""
+        stance = self.sticking
+        free = self.in_contact.copy()
+        free[:-1] &= stance
+        free[1:] &= stance
+        return free
 
     @property
     def initial_rotation(self) -> np.ndarray:
@@ -233,18 +270,22 @@ def candidate_nodes(robot: RobotModel, environment: Environment, goal: TaskGoal,
     ee_initial = np.array([m.translation for m in robot.frame_placements(robot.reference_q)])
     assignment, targets = assign_surfaces(robot, environment, schedule, ee_initial, displacement)
     q0 = initial_configuration(robot, environment, assignment)
-    home = (ee_initial + q0[0:3] - robot.reference_q[0:3])[None] + (times / times[-1])[:, None, None] * displacement
-    node_surface = assignment[np.append(layout.interval_phase, len(schedule) - 1)]
-    return CandidateNodes(times, dt, node_surface, targets, q0, displacement, home)
+    interval_surface = assignment[layout.interval_phase]
+    node_surface = np.vstack([interval_surface, interval_surface[-1:]])
+    node_surface[1:] = np.where(node_surface[1:] >= 0, node_surface[1:], interval_surface)
+    bodies0 = robot.body_positions(q0)
+    fraction = times / times[-1]
+    home = bodies0[None] + fraction[:, None, None] * displacement
+    home_mid = bodies0[None] + (0.5 * (fraction[:-1] + fraction[1:]))[:, None, None] * displacement
+    return CandidateNodes(times, dt, interval_surface, node_surface, targets, q0, displacement, home, home_mid)
 
 
-def variable_bounds(robot: RobotModel, goal: TaskGoal, layout: Layout, parameterization: str,
+def variable_bounds(robot: RobotModel, goal: TaskGoal, layout: Layout, base_par: BaseParameterization,
                     nodes: CandidateNodes) -> tuple[np.ndarray, np.ndarray]:
-    """Limits, the fixed initial state, the goal posture, zero end velocity, zero force in flight."""
+    """Limits, the fixed initial state, the goal posture, zero end velocity, zero force off stance."""
     lbx, ubx = np.full(layout.n_x, -INF), np.full(layout.n_x, INF)
     q0 = nodes.q0
-    base0 = lie.xi_from_pose(nodes.initial_rotation, q0[0:3]) if parameterization == "tangent" else q0[0:7]
-    lbx[layout.base[0]] = ubx[layout.base[0]] = base0
+    lbx[layout.base[0]] = ubx[layout.base[0]] = base_par.variables(nodes.initial_rotation, q0[0:3])
     lbx[layout.joints], ubx[layout.joints] = robot.q_lower[7:], robot.q_upper[7:]
     lbx[layout.joints[0]] = ubx[layout.joints[0]] = q0[7:]
     if goal.constrain_full_posture:
@@ -253,45 +294,70 @@ def variable_bounds(robot: RobotModel, goal: TaskGoal, layout: Layout, parameter
     lbx[layout.velocity[:, 6:]], ubx[layout.velocity[:, 6:]] = -v_lim, v_lim
     lbx[layout.velocity[0]] = ubx[layout.velocity[0]] = 0.0
     lbx[layout.velocity[-1]] = ubx[layout.velocity[-1]] = 0.0
-    free_force = ~nodes.in_contact[:-1]
-    lbx[layout.force[free_force]] = ubx[layout.force[free_force]] = 0.0
+    zero_force = ~nodes.force_free
+    lbx[layout.force[zero_force]] = ubx[layout.force[zero_force]] = 0.0
     return lbx, ubx
+
+
+def _clearance_active(robot: RobotModel, environment: Environment, home: np.ndarray,
+                      touching: np.ndarray) -> np.ndarray:
+    """(B, S) pairs kept apart: every body against every solid, and against a thin surface whose patch
+    covers the body's home point; never a limb against the surface its end-effector touches."""
+    n_s = len(environment.surfaces)
+    active = np.zeros((len(home), n_s), dtype=bool)
+    for b, owner in enumerate(robot.body_owner):
+        for k, srf in enumerate(environment.surfaces):
+            if owner >= 0 and touching[owner, k]:
+                continue
+            active[b, k] = srf.is_solid or srf.covers(home[b], GUARD_MARGIN)
+    return active
 
 
 def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoal, layout: Layout,
                       nodes: CandidateNodes) -> tuple[np.ndarray, np.ndarray]:
-    """Which rows a candidate uses (the others get infinite bounds) and their bounds."""
+    """Which rows a candidate uses (the others get infinite bounds) and their bounds, family by family."""
+    rows = layout.rows
     lbg, ubg = np.full(layout.n_g, -INF), np.full(layout.n_g, INF)
-    in_contact, node_surface = nodes.in_contact, nodes.node_surface
-    lbg[layout.g_integration] = ubg[layout.g_integration] = 0.0
-    lbg[layout.g_base_wrench] = ubg[layout.g_base_wrench] = 0.0
+    n_s = len(environment.surfaces)
+
+    def equal(index: np.ndarray) -> None:
+        lbg[index] = ubg[index] = 0.0
+
+    equal(rows["integration"])
+    equal(rows["base_wrench"])
     limited = np.isfinite(robot.effort_limit[6:])
-    lbg[layout.g_effort[:, limited]], ubg[layout.g_effort[:, limited]] = -1.0, 1.0
-    active_cone = layout.g_cone[in_contact[:-1]]  # (n_active, 5)
-    lbg[active_cone[:, 0]], ubg[active_cone[:, 0]] = 0.0, INF
-    ubg[active_cone[:, 1:]] = 0.0
-    # Node 0 is fixed by bounds, and a point that sticks to the previous node is already on its surface:
-    # repeating plane/patch/guard rows there would make the constraint Jacobian rank-deficient.
-    sticking = in_contact[:-1] & in_contact[1:] & (node_surface[:-1] == node_surface[1:])
-    lbg[layout.g_stick[sticking]] = ubg[layout.g_stick[sticking]] = 0.0
-    moving = np.ones_like(in_contact)
-    moving[0] = False
-    moving[1:] &= ~sticking
-    for k, i in zip(*np.nonzero(in_contact & moving)):
-        srf = environment.surfaces[node_surface[k, i]]
-        rows = layout.g_slot[k, i]
-        lbg[rows[0]] = ubg[rows[0]] = 0.0
-        lbg[rows[1]], ubg[rows[1]] = -srf.half_length_u, srf.half_length_u
-        lbg[rows[2]], ubg[rows[2]] = -srf.half_length_v, srf.half_length_v
-    for k, i in zip(*np.nonzero(moving)):
-        # Guards follow the end-effector's home point: a hand that let go of a rail goes back beside it.
-        for s in environment.allowed_for(robot.ee_names[i]):
-            if s != node_surface[k, i] and environment.surfaces[s].covers(nodes.home[k, i], GUARD_MARGIN):
-                lbg[layout.g_guard[k, i, s]] = 0.0
-    lbg[layout.g_goal_position] = ubg[layout.g_goal_position] = 0.0
+    lbg[rows["effort"][:, limited]], ubg[rows["effort"][:, limited]] = -1.0, 1.0
+    cone = rows["cone"][nodes.force_free]  # (n_active, 5)
+    lbg[cone[:, 0]], ubg[cone[:, 0]] = 0.0, INF
+    ubg[cone[:, 1:]] = 0.0
+    equal(rows["stick"][nodes.sticking])
+    # Node 0 is fixed by bounds: rows of x_0 alone would be constant (a rank-deficient Jacobian).
+    onset = nodes.onset.copy()
+    onset[0] = False
+    for k, i in zip(*np.nonzero(onset)):
+        srf = environment.surfaces[nodes.node_surface[k, i]]
+        slot = rows["slot"][k, i]
+        equal(slot[0])
+        lbg[slot[1]], ubg[slot[1]] = -srf.half_length_u, srf.half_length_u
+        lbg[slot[2]], ubg[slot[2]] = -srf.half_length_v, srf.half_length_v
+        equal(rows["touchdown"][k, i])  # no impact: the point arrives at rest
+    touching_node = nodes.node_surface[:, :, None] == np.arange(n_s)  # (K+1, E, S)
+    for k in range(1, len(nodes.times)):
+        active = _clearance_active(robot, environment, nodes.home[k], touching_node[k])
+        lbg[rows["clearance"][k, :, :n_s][active]] = 0.0
+    for k in range(len(nodes.times) - 1):
+        active = _clearance_active(robot, environment, nodes.home_mid[k], touching_node[k] | touching_node[k + 1])
+        lbg[rows["clearance_mid"][k, :, :n_s][active]] = 0.0
+    equal(rows["goal_position"])
     if goal.constrain_full_posture:
-        lbg[layout.g_goal_rotation] = ubg[layout.g_goal_rotation] = 0.0
+        equal(rows["goal_rotation"])
     return lbg, ubg
+
+
+def _surface_values(surface) -> np.ndarray:
+    return np.concatenate([surface.origin, surface.normal, surface.axis_u,
+                           [surface.half_length_u, surface.half_length_v, surface.thickness,
+                            1.0 if surface.is_solid else 0.0]])
 
 
 def _slot_values(environment: Environment, s: int) -> np.ndarray:
@@ -301,20 +367,20 @@ def _slot_values(environment: Environment, s: int) -> np.ndarray:
 
 def parameters(environment: Environment, settings: TrajOptSettings, layout: Layout, shape: ProblemShape,
                nodes: CandidateNodes) -> np.ndarray:
-    """Phase steps, contact-slot and guard geometry, goal, posture reference, cost weights."""
+    """Phase steps, contact-slot and surface geometry, goal, posture reference, cost weights."""
     p = np.zeros(layout.n_p)
     p[layout.p_dt] = nodes.dt
     slot_values = np.array([_slot_values(environment, s) for s in range(len(environment.surfaces))])
     # inactive slots get a valid, unused geometry (surface 0)
     p[layout.p_slot] = slot_values[np.maximum(nodes.node_surface, 0)]
-    surface_rows = np.array([np.concatenate([s.origin, s.normal]) for s in environment.surfaces])
+    surface_rows = np.array([_surface_values(s) for s in environment.surfaces])
     padding = np.tile(surface_rows[:1], (shape.n_surfaces - len(surface_rows), 1))
     p[layout.p_surface] = np.vstack([surface_rows, padding])
     goal_position = nodes.q0[0:3] + nodes.displacement
     p[layout.p_goal] = np.concatenate([goal_position, nodes.initial_rotation.ravel(order="F")])
     p[layout.p_reference_joints] = nodes.q0[7:]
     p[layout.p_weights] = [settings.weight_acceleration, settings.weight_force, settings.weight_posture,
-                           settings.weight_base_velocity]
+                           settings.weight_base_velocity, settings.weight_control_rate]
     return p
 
 
@@ -322,9 +388,9 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
                     settings: TrajOptSettings, layout: Layout, shape: ProblemShape,
                     warm_start: dict | None = None) -> dict:
     """Parameters, bounds and initial guess of one candidate, plus what extraction needs."""
-    par = shape.parameterization
+    base_par = PARAMETERIZATIONS[shape.parameterization]
     nodes = candidate_nodes(robot, environment, goal, schedule, layout, shape)
-    lbx, ubx = variable_bounds(robot, goal, layout, par, nodes)
+    lbx, ubx = variable_bounds(robot, goal, layout, base_par, nodes)
     lbg, ubg = constraint_bounds(robot, environment, goal, layout, nodes)
     args = {"p": parameters(environment, settings, layout, shape, nodes), "lbx": lbx, "ubx": ubx,
             "lbg": lbg, "ubg": ubg}
@@ -341,28 +407,28 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
         base_line = nodes.q0[0:3] + np.outer(nodes.times / nodes.times[-1], nodes.displacement)
         configurations = kinematic_guess(robot, nodes.q0, nodes.times, phase_starts, base_line, nodes.targets,
                                          q_final)
-        args["x0"] = initial_guess(environment, layout, par, robot, configurations, nodes.times,
-                                   nodes.node_surface)
-    return {"args": args, "times": nodes.times, "node_surface": nodes.node_surface}
+        args["x0"] = np.clip(initial_guess(environment, layout, base_par, robot, configurations, nodes), lbx, ubx)
+    return {"args": args, "nodes": nodes}
 
 
-def initial_guess(environment: Environment, layout: Layout, par: str, robot: RobotModel,
-                  configurations: np.ndarray, times: np.ndarray, node_surface: np.ndarray) -> np.ndarray:
-    """Variables from guessed configurations; the weight is shared by the contacts of each node, with
-    enough normal force to sit inside each friction cone (walls carry weight by friction)."""
+def initial_guess(environment: Environment, layout: Layout, base_par: BaseParameterization, robot: RobotModel,
+                  configurations: np.ndarray, nodes: CandidateNodes) -> np.ndarray:
+    """Variables from guessed configurations; the weight is shared by the loaded contacts of each node,
+    with enough normal force to sit inside each friction cone (walls carry weight by friction)."""
     x0 = np.zeros(layout.n_x)
-    velocity, acceleration = finite_difference_motion(robot, configurations, times)
+    velocity, acceleration = finite_difference_motion(robot, configurations, nodes.times)
     for k, q in enumerate(configurations):
         rotation = pin.Quaternion(q[3:7]).toRotationMatrix()
-        x0[layout.base[k]] = lie.xi_from_pose(rotation, q[0:3]) if par == "tangent" else q[0:7]
+        x0[layout.base[k]] = base_par.variables(rotation, q[0:3])
         x0[layout.joints[k]] = q[7:]
         x0[layout.velocity[k]] = velocity[k]
-    x0[layout.acceleration] = acceleration
+    x0[layout.acceleration[:-1]] = acceleration
     up = np.array([0.0, 0.0, 1.0])
-    for k in range(len(times) - 1):
-        active = np.nonzero(node_surface[k] >= 0)[0]
+    loaded = nodes.force_free
+    for k in range(len(nodes.times)):
+        active = np.nonzero(loaded[k])[0]
         for i in active:
-            srf = environment.surfaces[node_surface[k, i]]
+            srf = environment.surfaces[nodes.node_surface[k, i]]
             tangential = np.linalg.norm(up - (up @ srf.normal) * srf.normal)
             x0[layout.force[k, i]] = (up + srf.normal * 1.2 * tangential / srf.friction) / len(active)
     return x0
@@ -377,31 +443,27 @@ def count_violations(x: np.ndarray, g: np.ndarray, args: dict, tolerance: float)
 
 
 def _violated_groups(layout: Layout, g_mask: np.ndarray, x_mask: np.ndarray) -> dict[str, int]:
-    groups = {name[2:]: int(np.count_nonzero(g_mask[getattr(layout, name)]))
-              for name in ("g_integration", "g_base_wrench", "g_effort", "g_cone", "g_slot", "g_guard", "g_stick",
-                           "g_goal_position", "g_goal_rotation")}
+    groups = {name: int(np.count_nonzero(g_mask[index])) for name, index in layout.rows.items()}
     groups["variable_bounds"] = int(np.count_nonzero(x_mask))
     return {k: v for k, v in groups.items() if v}
 
 
 def extract_trajectory(robot: RobotModel, environment: Environment, schedule: ContactSchedule, layout: Layout,
-                       par: str, x: np.ndarray, times: np.ndarray, node_surface: np.ndarray,
-                       tau_scaled: np.ndarray) -> Trajectory:
-    n_nodes = len(times)
+                       base_par: BaseParameterization, x: np.ndarray, g: np.ndarray,
+                       nodes: CandidateNodes) -> Trajectory:
+    n_nodes = len(nodes.times)
     q = np.zeros((n_nodes, robot.model.nq))
     for k in range(n_nodes):
-        base = x[layout.base[k]]
-        if par == "tangent":
-            R, pos = lie.pose_from_xi(base)
-            quat = lie.rotation_to_quat(R)
-        else:
-            pos, quat = base[0:3], base[3:7] / np.linalg.norm(base[3:7])
-        q[k, 0:3], q[k, 3:7], q[k, 7:] = pos, quat, x[layout.joints[k]]
+        q[k, 0:3], q[k, 3:7] = base_par.position_quaternion(x[layout.base[k]])
+        q[k, 7:] = x[layout.joints[k]]
     weight = robot.mass * robot.gravity
-    return Trajectory(times=times, q=q, v=x[layout.velocity], a=x[layout.acceleration],
-                      forces=x[layout.force] * weight, tau=tau_scaled, contact=node_surface >= 0,
-                      surface=node_surface, joint_names=list(robot.joint_names), end_effectors=robot.ee_names,
-                      surface_names=[s.name for s in environment.surfaces], schedule=tuple(schedule))
+    effort = np.where(np.isfinite(robot.effort_limit[6:]), robot.effort_limit[6:], 1.0)
+    tau = np.concatenate([g[layout.rows["base_wrench"]] * weight, g[layout.rows["effort"]] * effort], axis=1)
+    return Trajectory(times=nodes.times, q=q, v=x[layout.velocity], a=x[layout.acceleration],
+                      forces=x[layout.force] * weight, tau=tau, contact=nodes.in_contact,
+                      surface=nodes.node_surface, joint_names=list(robot.joint_names),
+                      end_effectors=robot.ee_names, surface_names=[s.name for s in environment.surfaces],
+                      schedule=tuple(schedule), control_interpolation="first_order_hold")
 
 
 def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSchedule,
@@ -437,8 +499,6 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
         x_mask, g_mask = count_violations(x, g, setup["args"], settings.violation_tolerance)
         violations = best["violations"]
     layout = problem.layout
-    effort = np.where(np.isfinite(robot.effort_limit[6:]), robot.effort_limit[6:], 1.0)
-    tau = np.concatenate([g[layout.g_base_wrench] * robot.mass * robot.gravity, g[layout.g_effort] * effort], axis=1)
     eval_time = sum(v for k, v in stats.items() if k.startswith("t_wall_nlp_"))
     status = str(stats.get("return_status"))
     if status == "User_Requested_Stop" and violations == 0 and stop_when_feasible:
@@ -447,8 +507,8 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
                              build_time_s=problem.build_time_s if first_solve else 0.0, setup_time_s=setup_time,
                              solve_time_s=solve_time, function_eval_time_s=float(eval_time),
                              variables=layout.n_x, constraints=layout.n_g, nodes=shape.n_intervals + 1)
-    trajectory = extract_trajectory(robot, environment, schedule, layout, shape.parameterization, x,
-                                    setup["times"], setup["node_surface"], tau)
+    trajectory = extract_trajectory(robot, environment, schedule, layout, PARAMETERIZATIONS[shape.parameterization],
+                                    x, g, setup["nodes"])
     return TrajOptResult(violations=violations, fitness=penalty * violations,
                          violated_groups=_violated_groups(layout, g_mask, x_mask), stats=solve_stats,
                          trajectory=trajectory,

@@ -1,32 +1,47 @@
 """Transcription of a contact-phase TO into a CasADi NLP whose *shape* is fixed and whose candidate
 (contact modes, surfaces, durations, goal) enters only through parameters and bounds.
 
-Direct multiple shooting with semi-implicit Euler (``v+ = v + a dt``, ``q+ = q (+) v+ dt``); phase ``j``
-has a fixed number of intervals, its duration enters as the parameter ``dt_j`` (paper Sec. IV-B with a
-per-phase step, so that every candidate of a scenario shares one built solver).
+Continuous-time model (what a controller executes): the accelerations ``a`` and the contact forces
+``F`` live on the nodes and vary **linearly** over each interval (first-order hold). Over interval
+``k`` of length ``h`` the joints then follow a cubic, integrated exactly by
 
-Per node ``k`` the state is the base pose (``xi`` in R^6 with ``T = Exp(xi)`` for the tangent
-parameterisation, or position + unit quaternion), the joints and the velocity ``v``; per interval the
-control is the acceleration ``a`` and one 3D force per end-effector, in units of the robot's weight.
-Variables are ordered ``x_0, u_0, x_1, u_1, ..., x_K`` so interval ``k`` sees the contiguous slice
-``z_k = (x_k, u_k, x_{k+1})``.
+    v_{k+1} = v_k + h (a_k + a_{k+1}) / 2,      q_{k+1} = q_k (+) (h v_k + h^2 (a_k / 3 + a_{k+1} / 6)),
 
-Constraints of interval ``k`` (rows switched off by infinite bounds when a candidate does not use them):
-integration; inverse dynamics with the 6 base rows = 0 and the joint rows within effort limits
-(scaled by the limit); per end-effector a *contact slot* (plane, in-patch coordinates, linearised
-4-sided friction pyramid of the slot's surface and positive normal force), *guard* rows
-``n_s.(p - o_s) >= 0`` against every surface (no penetration) and a *stick* row (no displacement to the
-next node while in contact with the same surface). The last node adds its slot and guard rows and the
-goal position and, optionally, orientation; joints and zero velocity come as bounds.
+(the free-flyer part is the first Magnus term of the same increment, exact up to O(h^3 |v||a|)), and a
+quintic through (q, v, a) at the nodes reproduces the planned motion. Phase ``j`` has a fixed number of
+intervals; its duration enters as the parameter ``h_j`` so every candidate of a scenario shares one
+built solver.
 
-Cost (documented regularisation): sum_k dt_k (w_a |a_k|^2 + w_f |F_k|^2 + w_q |qj_k - qj_ref|^2
-+ w_v |v_k|^2); the weights are parameters too.
+Per node ``k`` the variables are the state ``x_k`` (base, joints, velocity) and the controls
+``u_k`` (acceleration, one 3D force per end-effector in units of the robot's weight), ordered
+``x_0, u_0, x_1, u_1, ..., x_K, u_K``; interval ``k`` sees the contiguous slice ``z_k = (x_k, u_k,
+x_{k+1}, u_{k+1})`` and the last node is ``(x_K, u_K)``.
 
-Derivatives are taken symbolically on ONE interval (gradient, Jacobian, upper-triangular Hessian of
-its Lagrangian) and evaluated for all intervals with ``Function.map``; the global sparse matrices are
-assembled by a fixed gather (Jacobian: every row belongs to one interval) or a fixed sparse sum
-(Hessian and gradient: neighbouring intervals share a node). This builds in seconds instead of
-differentiating the whole expanded NLP, and lets the per-interval functions be compiled once.
+Every constraint family is declared once in ``FAMILIES`` (name, where its rows live, how many rows per
+end-effector / body / surface, what they mean); the NLP assembly, the candidate's bounds
+(``trajopt.py``), the violation count and the figures all index rows through it. Rows a candidate does
+not use get infinite bounds. Families:
+
+- ``integration`` (interval): the rule above;
+- ``base_wrench``, ``effort`` (node): inverse dynamics, floating-base rows = 0, joint rows within limits;
+- ``cone`` (node, per end-effector): normal force >= 0 and the 4-sided friction pyramid of its surface;
+- ``slot`` (node, per end-effector): height above the contact plane and in-patch coordinates;
+- ``touchdown`` (node, per end-effector): world velocity of the contact point (zero at contact onset:
+  no impact);
+- ``stick`` (interval, per end-effector): displacement of the contact point over the interval;
+- ``clearance`` (node) and ``clearance_mid`` (interval midpoint), per body and surface: distance of a
+  body (end-effector point, radius 0, or collision sphere) from a surface minus its radius; a solid
+  surface (thickness > 0) is a box and the distance is its (smoothed) signed distance, a thin one is its
+  plane;
+- ``goal_position``, ``goal_rotation`` (last node).
+
+Cost (documented regularisation): trapezoidal sum of ``h (w_a |a|^2 + w_f |F|^2 + w_q |qj - qj_ref|^2
++ w_v |v|^2)`` plus ``w_j |a_{k+1} - a_k|^2 / h`` (smooth controls); the weights are parameters.
+
+Derivatives are taken symbolically on ONE interval and on the last node (gradient, Jacobian,
+upper-triangular Hessian of the Lagrangian) and evaluated for all intervals with ``Function.map``; the
+global sparse matrices are assembled by a fixed gather (Jacobian: every row belongs to one interval) or
+a fixed sparse sum (Hessian and gradient: neighbouring intervals share a node).
 """
 from __future__ import annotations
 
@@ -41,12 +56,142 @@ from .dynamics import WholeBodyDynamics
 from .robot import RobotModel
 
 N_SLOT = 13  # contact slot parameters: origin 3, normal 3, axis_u 3, axis_v 3, friction 1
-N_SURFACE = 6  # guard parameters per surface: origin 3, normal 3
-N_WEIGHTS = 4
-CONE_ROWS = 5  # f.n >= 0 and four pyramid faces
-SLOT_ROWS = 3  # height above the plane, u and v in-patch coordinates
+N_SURFACE = 13  # clearance parameters per surface: origin 3, normal 3, axis_u 3, half u, half v, thickness, solid
+N_WEIGHTS = 5  # acceleration, force, posture, velocity, control rate
+SDF_SMOOTHING = 1e-3  # m: rounding of the box distance (keeps it twice differentiable)
 
 
+# ------------------------------------------------------------------------------------------------
+# Base parameterisation
+# ------------------------------------------------------------------------------------------------
+class BaseParameterization:
+    """How the free-flyer pose is represented by the NLP's base variables."""
+    name: str
+    size: int
+
+    def pose(self, base: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """(R, p) of the free-flyer from its variables."""
+        raise NotImplementedError
+
+    def integration_residual(self, base: ca.SX, base_next: ca.SX, increment: ca.SX) -> ca.SX:
+        """Residual of ``base_next = base (+) increment`` (body-frame twist increment, 6)."""
+        raise NotImplementedError
+
+    def variables(self, rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def position_quaternion(self, base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+
+class TangentBase(BaseParameterization):
+    """Paper Eq. 8-12: ``xi`` in R^6 with ``T = Exp(xi)``; the integration residual is the SE(3)
+    difference of the integrated pose and the next pose."""
+    name, size = "tangent", 6
+
+    def pose(self, base: ca.SX) -> tuple[ca.SX, ca.SX]:
+        return lie.se3_exp(base)
+
+    def integration_residual(self, base: ca.SX, base_next: ca.SX, increment: ca.SX) -> ca.SX:
+        predicted = lie.se3_compose(lie.se3_exp(base), lie.se3_exp(increment))
+        return lie.se3_log(*lie.se3_compose(lie.se3_inverse(predicted), lie.se3_exp(base_next)))
+
+    def variables(self, rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
+        return lie.xi_from_pose(rotation, position)
+
+    def position_quaternion(self, base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rotation, position = lie.pose_from_xi(base)
+        return position, lie.rotation_to_quat(rotation)
+
+
+class QuaternionBase(BaseParameterization):
+    """The usual baseline: position + quaternion (xyzw), first-order quaternion update (paper Eq. 4)
+    with normalisation."""
+    name, size = "quaternion", 7
+
+    def pose(self, base: ca.SX) -> tuple[ca.SX, ca.SX]:
+        return lie.quat_to_rotation(base[3:7]), base[0:3]
+
+    def integration_residual(self, base: ca.SX, base_next: ca.SX, increment: ca.SX) -> ca.SX:
+        rotation = lie.quat_to_rotation(base[3:7])
+        position_residual = base_next[0:3] - (base[0:3] + ca.mtimes(rotation, increment[0:3]))
+        quat = lie.quat_integrate(base[3:7], increment[3:6], 1.0)
+        return ca.vertcat(position_residual, base_next[3:7] - quat / ca.norm_2(quat))
+
+    def variables(self, rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
+        return np.concatenate([position, lie.rotation_to_quat(rotation)])
+
+    def position_quaternion(self, base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return base[0:3], base[3:7] / np.linalg.norm(base[3:7])
+
+
+PARAMETERIZATIONS: dict[str, BaseParameterization] = {p.name: p for p in (TangentBase(), QuaternionBase())}
+
+
+# ------------------------------------------------------------------------------------------------
+# Constraint families
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ConstraintFamily:
+    """Rows of one kind: ``where`` is "interval", "node" or "last"; per-item shape in units of
+    ("ee", "body", "surface") or a fixed count; ``meaning`` is what a violated row says."""
+    name: str
+    where: str
+    shape: tuple[str | int, ...]
+    meaning: str
+
+
+FAMILIES: tuple[ConstraintFamily, ...] = (
+    ConstraintFamily("integration", "interval", ("integration",), "motion between nodes"),
+    ConstraintFamily("base_wrench", "node", (6,), "floating-base dynamics"),
+    ConstraintFamily("effort", "node", ("joints",), "joint effort limits"),
+    ConstraintFamily("cone", "node", ("ee", 5), "friction pyramid / unilateral force"),
+    ConstraintFamily("slot", "node", ("ee", 3), "contact point on its surface patch"),
+    ConstraintFamily("touchdown", "node", ("ee", 3), "contact point at rest when contact begins"),
+    ConstraintFamily("clearance", "node", ("body", "surface"), "body outside solids / above surfaces"),
+    ConstraintFamily("stick", "interval", ("ee", 3), "stance contact point does not slide"),
+    ConstraintFamily("clearance_mid", "interval", ("body", "surface"), "clearance at interval midpoints"),
+    ConstraintFamily("goal_position", "last", (3,), "base reaches the goal"),
+    ConstraintFamily("goal_rotation", "last", (3,), "final orientation"),
+)
+FAMILY_NAMES = tuple(f.name for f in FAMILIES)
+
+
+def friction_pyramid(force, normal, axis_u, axis_v, mu):
+    """Rows (f.n, f.u - mu f.n, -f.u - mu f.n, f.v - mu f.n, -f.v - mu f.n) of the linearised cone:
+    feasible when the first is >= 0 and the others <= 0. Works on CasADi and numpy values."""
+    fn = sum(force[i] * normal[i] for i in range(3))
+    fu = sum(force[i] * axis_u[i] for i in range(3))
+    fv = sum(force[i] * axis_v[i] for i in range(3))
+    return [fn, fu - mu * fn, -fu - mu * fn, fv - mu * fn, -fv - mu * fn]
+
+
+def _smooth_abs(x: ca.SX) -> ca.SX:
+    return ca.sqrt(x * x + SDF_SMOOTHING ** 2)
+
+
+def _smooth_positive(x: ca.SX) -> ca.SX:
+    return 0.5 * (x + ca.sqrt(x * x + SDF_SMOOTHING ** 2))
+
+
+def surface_clearance(point: ca.SX, radius: float, surface: ca.SX) -> ca.SX:
+    """Clearance of a sphere (radius 0: a point) from a surface given by its 13 parameters: signed
+    distance to the box of a solid (thickness > 0, flag 1), height above the plane of a thin one."""
+    origin, normal, axis_u = surface[0:3], surface[3:6], surface[6:9]
+    half_u, half_v, thickness, solid = surface[9], surface[10], surface[11], surface[12]
+    d = point - origin
+    height = ca.dot(normal, d)
+    local = ca.vertcat(ca.dot(axis_u, d), ca.dot(ca.cross(normal, axis_u), d), height + 0.5 * thickness)
+    excess = ca.vertcat(_smooth_abs(local[0]) - half_u, _smooth_abs(local[1]) - half_v,
+                        _smooth_abs(local[2]) - 0.5 * thickness)
+    outside = ca.sqrt(ca.sumsqr(_smooth_positive(excess)) + SDF_SMOOTHING ** 2) - SDF_SMOOTHING
+    inside = ca.fmin(ca.fmax(excess[0], ca.fmax(excess[1], excess[2])), 0.0)
+    return solid * (outside + inside) + (1 - solid) * height - radius
+
+
+# ------------------------------------------------------------------------------------------------
+# Shape, sizes and layout
+# ------------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ProblemShape:
     """Everything that changes the NLP's structure; candidates of one shape share a built solver."""
@@ -60,32 +205,62 @@ class ProblemShape:
         return int(sum(self.intervals_per_phase))
 
 
+@dataclass(frozen=True)
+class Sizes:
+    nb: int
+    nj: int
+    nv: int
+    n_ee: int
+    n_bodies: int
+    n_s: int
+
+    @property
+    def nx(self) -> int:
+        return self.nb + self.nj + self.nv
+
+    @property
+    def nu(self) -> int:
+        return self.nv + 3 * self.n_ee
+
+    @property
+    def node_width(self) -> int:
+        return self.nx + self.nu
+
+    def rows_of(self, family: ConstraintFamily) -> tuple[int, ...]:
+        units = {"ee": self.n_ee, "body": self.n_bodies, "surface": self.n_s, "joints": self.nj,
+                 "integration": self.nb + self.nj + self.nv}
+        return tuple(units[d] if isinstance(d, str) else d for d in family.shape)
+
+    @property
+    def n_stage_params(self) -> int:
+        return 1 + N_SLOT * self.n_ee + N_SURFACE * self.n_s + self.nj + N_WEIGHTS
+
+    @property
+    def n_terminal_params(self) -> int:
+        return N_SLOT * self.n_ee + N_SURFACE * self.n_s + 12
+
+
 @dataclass
 class Layout:
-    """Index arrays into x, g and p, so a candidate's bounds and parameters are set with numpy."""
+    """Index arrays into x, g and p, so a candidate's bounds and parameters are set with numpy.
+
+    ``rows[name]`` has shape (K, ...) for interval families, (K+1, ...) for node families (the last
+    entry on the last node) and the family's own shape for "last" families."""
     n_x: int
     n_g: int
     n_p: int
     base: np.ndarray        # (K+1, nb)
     joints: np.ndarray      # (K+1, nj)
     velocity: np.ndarray    # (K+1, nv)
-    acceleration: np.ndarray  # (K, nv)
-    force: np.ndarray       # (K, E, 3)
-    g_integration: np.ndarray  # (K, nb_rows + nj + nv)
-    g_base_wrench: np.ndarray  # (K, 6)
-    g_effort: np.ndarray       # (K, nj)
-    g_cone: np.ndarray         # (K, E, 5)
-    g_slot: np.ndarray         # (K+1, E, 3)
-    g_guard: np.ndarray        # (K+1, E, S)
-    g_stick: np.ndarray        # (K, E, 3)
-    g_goal_position: np.ndarray  # (3,)
-    g_goal_rotation: np.ndarray  # (3,)
+    acceleration: np.ndarray  # (K+1, nv)
+    force: np.ndarray       # (K+1, E, 3)
+    rows: dict[str, np.ndarray]
     p_dt: np.ndarray          # (n_phases,)
     p_slot: np.ndarray        # (K+1, E, 13)
-    p_surface: np.ndarray     # (S, 6)
+    p_surface: np.ndarray     # (S, 13)
     p_goal: np.ndarray        # (12,) position 3 + rotation 9 (column-major)
     p_reference_joints: np.ndarray  # (nj,)
-    p_weights: np.ndarray     # (4,)
+    p_weights: np.ndarray     # (5,)
     interval_phase: np.ndarray  # (K,) phase index of each interval
 
 
@@ -102,135 +277,119 @@ class _Counter:
         return block
 
 
-def base_variable_size(parameterization: str) -> int:
-    return 6 if parameterization == "tangent" else 7
+def sizes_for(robot: RobotModel, shape: ProblemShape) -> Sizes:
+    return Sizes(PARAMETERIZATIONS[shape.parameterization].size, robot.n_joints, robot.model.nv,
+                 len(robot.end_effectors), len(robot.end_effectors) + len(robot.collision_spheres),
+                 shape.n_surfaces)
 
 
-def base_pose(parameterization: str, base: ca.SX) -> tuple[ca.SX, ca.SX]:
-    """(R, p) of the free-flyer from its variables."""
-    if parameterization == "tangent":
-        return lie.se3_exp(base)
-    return lie.quat_to_rotation(base[3:7]), base[0:3]
-
-
-def base_integration_residual(parameterization: str, base: ca.SX, base_next: ca.SX,
-                              twist_next: ca.SX, h: ca.SX) -> ca.SX:
-    """Residual of ``base_next = base (+) twist_next * h`` (zero when satisfied)."""
-    if parameterization == "tangent":
-        # Paper Eq. 12: difference of the integrated pose and the next pose, both as SE(3) elements.
-        predicted = lie.se3_compose(lie.se3_exp(base), lie.se3_exp(twist_next * h))
-        return lie.se3_log(*lie.se3_compose(lie.se3_inverse(predicted), lie.se3_exp(base_next)))
-    # Usual baseline: Euler on the position, first-order quaternion update (paper Eq. 4) + normalisation.
-    rotation = lie.quat_to_rotation(base[3:7])
-    position_residual = base_next[0:3] - (base[0:3] + ca.mtimes(rotation, twist_next[0:3]) * h)
-    quat = lie.quat_integrate(base[3:7], twist_next[3:6], h)
-    quat = quat / ca.norm_2(quat)
-    return ca.vertcat(position_residual, base_next[3:7] - quat)
-
-
-@dataclass(frozen=True)
-class Sizes:
-    nb: int
-    nj: int
-    nv: int
-    n_ee: int
-    n_s: int
-
-    @property
-    def nx(self) -> int:
-        return self.nb + self.nj + self.nv
-
-    @property
-    def nu(self) -> int:
-        return self.nv + 3 * self.n_ee
-
-    @property
-    def n_integration(self) -> int:
-        return self.nb + self.nj + self.nv
-
-    @property
-    def n_stage_rows(self) -> int:
-        e = self.n_ee
-        return self.n_integration + 6 + self.nj + e * (CONE_ROWS + SLOT_ROWS + self.n_s + 3)
-
-    @property
-    def n_stage_params(self) -> int:
-        return 1 + 2 * N_SLOT * self.n_ee + N_SURFACE * self.n_s + self.nj + N_WEIGHTS
-
-    @property
-    def n_terminal_params(self) -> int:
-        return N_SLOT * self.n_ee + N_SURFACE * self.n_s + 12
-
-
-def interval_functions(robot: RobotModel, sizes: Sizes, parameterization: str) -> tuple[ca.Function, ca.Function]:
-    """``stage(z, ps) -> (f, g)`` for one interval and ``terminal(x_K, pt) -> g`` (SX)."""
+# ------------------------------------------------------------------------------------------------
+# Per-interval and last-node functions
+# ------------------------------------------------------------------------------------------------
+def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameterization
+                       ) -> tuple[ca.Function, ca.Function]:
+    """``stage(z, ps) -> (f, g)`` for one interval and ``terminal(y_K, pt) -> g`` for the last node,
+    rows in the order of ``FAMILIES``."""
     s = sizes
+    frames = robot.contact_frames + [sphere.frame for sphere in robot.collision_spheres]
     dynamics = WholeBodyDynamics(robot.model, robot.contact_frames)
+    bodies = WholeBodyDynamics(robot.model, frames)
     rnea = dynamics.rnea_function()
-    positions = dynamics.contact_positions_function()
+    body_poses = bodies.contact_poses_function()
+    contact_velocities = dynamics.contact_velocities_function()
+    offsets = [np.zeros(3)] * s.n_ee + [np.asarray(sp.offset, float) for sp in robot.collision_spheres]
+    radii = [0.0] * s.n_ee + [sp.radius for sp in robot.collision_spheres]
     weight = robot.mass * robot.gravity
     effort = np.where(np.isfinite(robot.effort_limit[6:]), robot.effort_limit[6:], 1.0)
 
-    def split_state(x: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
-        return x[0:s.nb], x[s.nb:s.nb + s.nj], x[s.nb + s.nj:s.nx]
+    def split_node(y: ca.SX) -> tuple[ca.SX, ...]:
+        """base, joints, velocity, acceleration, forces (3 x E)."""
+        o1, o2, o3 = s.nb, s.nb + s.nj, s.nx
+        return (y[0:o1], y[o1:o2], y[o2:o3], y[o3:o3 + s.nv],
+                ca.reshape(y[o3 + s.nv:s.node_width], 3, s.n_ee))
 
-    def slot_and_guard(base: ca.SX, joints: ca.SX, slots: ca.SX, surfaces: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
-        rotation, translation = base_pose(parameterization, base)
-        points = positions(rotation, translation, joints)
-        slot_rows, guard_rows = [], []
+    def body_points(base: ca.SX, joints: ca.SX) -> list[ca.SX]:
+        rotation, translation = base_par.pose(base)
+        positions, rotations = body_poses(rotation, translation, joints)
+        return [positions[:, b] + ca.mtimes(rotations[:, 3 * b:3 * b + 3], ca.DM(offsets[b]))
+                if np.any(offsets[b]) else positions[:, b] for b in range(s.n_bodies)]
+
+    def clearance(points: list[ca.SX], surfaces: ca.SX) -> ca.SX:
+        return ca.vertcat(*[surface_clearance(points[b], radii[b], surfaces[:, k])
+                            for b in range(s.n_bodies) for k in range(s.n_s)])
+
+    def node_rows(y: ca.SX, slots: ca.SX, surfaces: ca.SX) -> tuple[dict[str, ca.SX], list[ca.SX]]:
+        base, joints, vel, acc, force = split_node(y)
+        rotation, translation = base_par.pose(base)
+        tau = rnea(rotation, translation, joints, vel, acc, force * weight)
+        points = body_points(base, joints)
+        cone, slot = [], []
         for i in range(s.n_ee):
-            d = points[:, i] - slots[0:3, i]
-            slot_rows.append(ca.vertcat(ca.dot(slots[3:6, i], d), ca.dot(slots[6:9, i], d), ca.dot(slots[9:12, i], d)))
-            guard_rows.append(ca.vertcat(*[ca.dot(surfaces[3:6, k], points[:, i] - surfaces[0:3, k])
-                                           for k in range(s.n_s)]))
-        return points, ca.vertcat(*slot_rows), ca.vertcat(*guard_rows)
+            cone += friction_pyramid(force[:, i], slots[3:6, i], slots[6:9, i], slots[9:12, i], slots[12, i])
+            d = points[i] - slots[0:3, i]
+            slot += [ca.dot(slots[3:6, i], d), ca.dot(slots[6:9, i], d), ca.dot(slots[9:12, i], d)]
+        rows = {"base_wrench": tau[0:6] / weight, "effort": tau[6:] / effort, "cone": ca.vertcat(*cone),
+                "slot": ca.vertcat(*slot),
+                "touchdown": ca.vec(contact_velocities(rotation, translation, joints, vel)),
+                "clearance": clearance(points, surfaces)}
+        return rows, points
 
-    z = ca.SX.sym("z", 2 * s.nx + s.nu)
+    w = s.node_width
+    z = ca.SX.sym("z", 2 * w)
     ps = ca.SX.sym("ps", s.n_stage_params)
-    base, joints, vel = split_state(z[0:s.nx])
-    acc = z[s.nx:s.nx + s.nv]
-    force = ca.reshape(z[s.nx + s.nv:s.nx + s.nu], 3, s.n_ee)
-    base_n, joints_n, vel_n = split_state(z[s.nx + s.nu:])
+    y0, y1 = z[0:w], z[w:2 * w]
+    base, joints, vel, acc, force = split_node(y0)
+    base_n, joints_n, vel_n, acc_n, force_n = split_node(y1)
     o = 0
     h = ps[o]; o += 1
     slot = ca.reshape(ps[o:o + N_SLOT * s.n_ee], N_SLOT, s.n_ee); o += N_SLOT * s.n_ee
-    slot_n = ca.reshape(ps[o:o + N_SLOT * s.n_ee], N_SLOT, s.n_ee); o += N_SLOT * s.n_ee
     surfaces = ca.reshape(ps[o:o + N_SURFACE * s.n_s], N_SURFACE, s.n_s); o += N_SURFACE * s.n_s
     q_ref = ps[o:o + s.nj]; o += s.nj
     weights = ps[o:o + N_WEIGHTS]
 
-    rotation, translation = base_pose(parameterization, base)
-    points, slot_rows, guard_rows = slot_and_guard(base, joints, slot, surfaces)
-    points_n = positions(*base_pose(parameterization, base_n), joints_n)
-    integration = ca.vertcat(base_integration_residual(parameterization, base, base_n, vel_n[0:6], h),
-                             joints_n - joints - vel_n[6:] * h, vel_n - vel - acc * h)
-    tau = rnea(rotation, translation, joints, vel, acc, force * weight)
-    cone = []
-    for i in range(s.n_ee):
-        n, u, v, mu = slot[3:6, i], slot[6:9, i], slot[9:12, i], slot[12, i]
-        f = force[:, i]
-        fn, fu, fv = ca.dot(n, f), ca.dot(u, f), ca.dot(v, f)
-        cone.append(ca.vertcat(fn, fu - mu * fn, -fu - mu * fn, fv - mu * fn, -fv - mu * fn))
-    cost = h * (weights[0] * ca.sumsqr(acc) + weights[1] * ca.sumsqr(force)
-                + weights[2] * ca.sumsqr(joints - q_ref) + weights[3] * ca.sumsqr(vel))
-    g = ca.vertcat(integration, tau[0:6] / weight, tau[6:] / effort, *cone, slot_rows, guard_rows,
-                   ca.vec(points_n - points))
+    increment = h * vel + h * h * (acc / 3 + acc_n / 6)
+    half_increment = h / 2 * vel + h * h * (5 * acc / 48 + acc_n / 48)  # q(t_k + h/2) under the same hold
+    rows, points = node_rows(y0, slot, surfaces)
+    points_n = body_points(base_n, joints_n)
+    rows["integration"] = ca.vertcat(base_par.integration_residual(base, base_n, increment[0:6]),
+                                     joints_n - joints - increment[6:], vel_n - vel - h * (acc + acc_n) / 2)
+    rows["stick"] = ca.vertcat(*[points_n[i] - points[i] for i in range(s.n_ee)])
+    base_mid = _integrated_base(base_par, base, half_increment[0:6])
+    rows["clearance_mid"] = clearance(body_points(base_mid, joints + half_increment[6:]), surfaces)
+
+    def running(b_joints: ca.SX, b_vel: ca.SX, b_acc: ca.SX, b_force: ca.SX) -> ca.SX:
+        return (weights[0] * ca.sumsqr(b_acc) + weights[1] * ca.sumsqr(b_force)
+                + weights[2] * ca.sumsqr(b_joints - q_ref) + weights[3] * ca.sumsqr(b_vel))
+
+    cost = (h / 2 * (running(joints, vel, acc, force) + running(joints_n, vel_n, acc_n, force_n))
+            + weights[4] * ca.sumsqr(acc_n - acc) / h)
+    stage_order = [f.name for f in FAMILIES if f.where != "last"]
+    g = ca.vertcat(*[rows[name] for name in stage_order])
     stage = ca.Function("tocsd_stage", [z, ps], [cost, g], ["z", "ps"], ["f", "g"], {"cse": True})
 
-    x_last = ca.SX.sym("xK", s.nx)
+    y_last = ca.SX.sym("yK", w)
     pt = ca.SX.sym("pt", s.n_terminal_params)
-    base_n, joints_n, _ = split_state(x_last)
     slot_n = ca.reshape(pt[0:N_SLOT * s.n_ee], N_SLOT, s.n_ee)
     o = N_SLOT * s.n_ee
     surfaces_n = ca.reshape(pt[o:o + N_SURFACE * s.n_s], N_SURFACE, s.n_s); o += N_SURFACE * s.n_s
     goal = pt[o:o + 12]
-    rotation_n, translation_n = base_pose(parameterization, base_n)
-    _, slot_rows_n, guard_rows_n = slot_and_guard(base_n, joints_n, slot_n, surfaces_n)
-    goal_rotation = ca.reshape(goal[3:12], 3, 3)
-    g_last = ca.vertcat(slot_rows_n, guard_rows_n, translation_n - goal[0:3],
-                        lie.so3_log(ca.mtimes(goal_rotation.T, rotation_n)))
-    terminal = ca.Function("tocsd_terminal", [x_last, pt], [g_last], ["x", "pt"], ["g"], {"cse": True})
+    last_rows, _ = node_rows(y_last, slot_n, surfaces_n)
+    rotation_n, translation_n = base_par.pose(split_node(y_last)[0])
+    last_rows["goal_position"] = translation_n - goal[0:3]
+    last_rows["goal_rotation"] = lie.so3_log(ca.mtimes(ca.reshape(goal[3:12], 3, 3).T, rotation_n))
+    last_order = [f.name for f in FAMILIES if f.where != "interval"]
+    g_last = ca.vertcat(*[last_rows[name] for name in last_order])
+    terminal = ca.Function("tocsd_terminal", [y_last, pt], [g_last], ["y", "pt"], ["g"], {"cse": True})
     return stage, terminal
+
+
+def _integrated_base(base_par: BaseParameterization, base: ca.SX, increment: ca.SX) -> ca.SX:
+    """Base variables of ``base (+) increment`` (used for the interval midpoint)."""
+    if base_par.name == "tangent":
+        return lie.se3_log(*lie.se3_compose(lie.se3_exp(base), lie.se3_exp(increment)))
+    rotation = lie.quat_to_rotation(base[3:7])
+    quat = lie.quat_integrate(base[3:7], increment[3:6], 1.0)
+    return ca.vertcat(base[0:3] + ca.mtimes(rotation, increment[0:3]), quat / ca.norm_2(quat))
 
 
 def derivative_functions(stage: ca.Function, terminal: ca.Function) -> tuple[dict[str, ca.Function], dict]:
@@ -241,20 +400,20 @@ def derivative_functions(stage: ca.Function, terminal: ca.Function) -> tuple[dic
     lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
     hess = ca.triu(ca.hessian(lam_f * f + ca.dot(lam_g, g), z)[0])
     jac = ca.jacobian(g, z)
-    x_last, pt = terminal.sx_in()
-    g_last = terminal(x_last, pt)
+    y_last, pt = terminal.sx_in()
+    g_last = terminal(y_last, pt)
     lam_last = ca.SX.sym("lam_last", g_last.numel())
-    hess_last = ca.triu(ca.hessian(ca.dot(lam_last, g_last), x_last)[0])
-    jac_last = ca.jacobian(g_last, x_last)
+    hess_last = ca.triu(ca.hessian(ca.dot(lam_last, g_last), y_last)[0])
+    jac_last = ca.jacobian(g_last, y_last)
     opts = {"cse": True}
     functions = {
         "stage_fg": ca.Function("tocsd_stage_fg", [z, ps], [f, g], opts),
         "stage_grad": ca.Function("tocsd_stage_grad", [z, ps], [ca.gradient(f, z)], opts),
         "stage_jac": ca.Function("tocsd_stage_jac", [z, ps], [g, jac.nz[:]], opts),
         "stage_hess": ca.Function("tocsd_stage_hess", [z, ps, lam_f, lam_g], [hess.nz[:]], opts),
-        "terminal_g": ca.Function("tocsd_terminal_g", [x_last, pt], [g_last], opts),
-        "terminal_jac": ca.Function("tocsd_terminal_jac", [x_last, pt], [jac_last.nz[:]], opts),
-        "terminal_hess": ca.Function("tocsd_terminal_hess", [x_last, pt, lam_last], [hess_last.nz[:]], opts),
+        "terminal_g": ca.Function("tocsd_terminal_g", [y_last, pt], [g_last], opts),
+        "terminal_jac": ca.Function("tocsd_terminal_jac", [y_last, pt], [jac_last.nz[:]], opts),
+        "terminal_hess": ca.Function("tocsd_terminal_hess", [y_last, pt, lam_last], [hess_last.nz[:]], opts),
     }
     patterns = {"jac": jac.sparsity(), "hess": hess.sparsity(), "jac_last": jac_last.sparsity(),
                 "hess_last": hess_last.sparsity()}
@@ -282,61 +441,75 @@ def _assemble(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndarray,
     return ca.MX(pattern, values)
 
 
+def _row_layout(s: Sizes, n_int: int) -> tuple[dict[str, np.ndarray], int, int]:
+    """Global row indices of every family, the stage row count and the total row count."""
+    stage_counter, last_counter = _Counter(), _Counter()
+    stage_blocks, last_blocks = {}, {}
+    for family in FAMILIES:
+        if family.where != "last":
+            stage_blocks[family.name] = stage_counter.take(*s.rows_of(family))
+        if family.where != "interval":
+            last_blocks[family.name] = last_counter.take(*s.rows_of(family))
+    per_stage, t0 = stage_counter.n, stage_counter.n * n_int
+    offsets = per_stage * np.arange(n_int)
+    rows = {}
+    for family in FAMILIES:
+        name = family.name
+        if family.where == "last":
+            rows[name] = t0 + last_blocks[name]
+            continue
+        block = stage_blocks[name]
+        per_interval = offsets.reshape((n_int,) + (1,) * block.ndim) + block[None]
+        rows[name] = per_interval if family.where == "interval" else np.concatenate(
+            [per_interval, (t0 + last_blocks[name])[None]])
+    return rows, per_stage, t0 + last_counter.n
+
+
 Compiler = Callable[[dict[str, ca.Function]], dict[str, ca.Function]]
 
 
 def build_nlp(robot: RobotModel, shape: ProblemShape, compiler: Compiler | None = None) -> tuple[dict, dict, Layout]:
     """The NLP dict and derivative-function options for ``casadi.nlpsol``, and the index layout."""
-    par = shape.parameterization
-    s = Sizes(base_variable_size(par), robot.n_joints, robot.model.nv, len(robot.end_effectors), shape.n_surfaces)
-    stage, terminal = interval_functions(robot, s, par)
+    base_par = PARAMETERIZATIONS[shape.parameterization]
+    s = sizes_for(robot, shape)
+    stage, terminal = interval_functions(robot, s, base_par)
     interpreted, patterns = derivative_functions(stage, terminal)
     # Only derivatives are compiled: CasADi differentiates the plain f and g once more (multipliers
     # at the end of a solve), which a compiled function cannot do.
     functions = interpreted if compiler is None else compiler(
         {k: v for k, v in interpreted.items() if k not in ("stage_fg", "terminal_g")})
     n_int, n_phases = shape.n_intervals, len(shape.intervals_per_phase)
-    step = s.nx + s.nu
-    x_off = step * np.arange(n_int + 1)
-    base = x_off[:, None] + np.arange(s.nb)
-    joints = x_off[:, None] + s.nb + np.arange(s.nj)
-    velocity = x_off[:, None] + s.nb + s.nj + np.arange(s.nv)
-    acceleration = x_off[:n_int, None] + s.nx + np.arange(s.nv)
-    force = (x_off[:n_int, None] + s.nx + s.nv + np.arange(3 * s.n_ee)).reshape(n_int, s.n_ee, 3)
-    n_x = step * n_int + s.nx
+    w = s.node_width
+    node_off = w * np.arange(n_int + 1)
+    base = node_off[:, None] + np.arange(s.nb)
+    joints = node_off[:, None] + s.nb + np.arange(s.nj)
+    velocity = node_off[:, None] + s.nb + s.nj + np.arange(s.nv)
+    acceleration = node_off[:, None] + s.nx + np.arange(s.nv)
+    force = (node_off[:, None] + s.nx + s.nv + np.arange(3 * s.n_ee)).reshape(n_int + 1, s.n_ee, 3)
+    n_x = w * (n_int + 1)
 
-    rows = s.n_stage_rows
-    g_off = rows * np.arange(n_int)[:, None]
-    gc = _Counter()
-    g_int, g_wrench, g_eff = gc.take(s.n_integration), gc.take(6), gc.take(s.nj)
-    g_cone, g_slot, g_guard, g_stick = (gc.take(s.n_ee, CONE_ROWS), gc.take(s.n_ee, SLOT_ROWS),
-                                        gc.take(s.n_ee, s.n_s), gc.take(s.n_ee, 3))
-    tc = _Counter()
-    t_slot, t_guard, t_pos, t_rot = tc.take(s.n_ee, SLOT_ROWS), tc.take(s.n_ee, s.n_s), tc.take(3), tc.take(3)
-    t0 = rows * n_int
-    n_g = t0 + tc.n
-
-    def per_interval(block: np.ndarray) -> np.ndarray:
-        return g_off.reshape((n_int,) + (1,) * block.ndim) + block[None]
+    rows, per_stage, n_g = _row_layout(s, n_int)
+    t0 = per_stage * n_int
+    g_off = per_stage * np.arange(n_int)[:, None]
 
     pc = _Counter()
     p_dt, p_slot, p_surface = pc.take(n_phases), pc.take(n_int + 1, s.n_ee, N_SLOT), pc.take(s.n_s, N_SURFACE)
     p_goal, p_ref, p_w = pc.take(12), pc.take(s.nj), pc.take(N_WEIGHTS)
     interval_phase = np.repeat(np.arange(n_phases), shape.intervals_per_phase)
 
-    z_index = x_off[:n_int, None] + np.arange(2 * s.nx + s.nu)
-    ps_index = np.array([np.concatenate([[p_dt[interval_phase[k]]], p_slot[k].ravel(), p_slot[k + 1].ravel(),
-                                         p_surface.ravel(), p_ref, p_w]) for k in range(n_int)])
+    z_index = node_off[:n_int, None] + np.arange(2 * w)
+    ps_index = np.array([np.concatenate([[p_dt[interval_phase[k]]], p_slot[k].ravel(), p_surface.ravel(), p_ref, p_w])
+                         for k in range(n_int)])
     pt_index = np.concatenate([p_slot[n_int].ravel(), p_surface.ravel(), p_goal])
 
     x, p = ca.MX.sym("x", n_x), ca.MX.sym("p", pc.n)
     z_all = ca.reshape(x[z_index.ravel().tolist()], z_index.shape[1], n_int)
     ps_all = ca.reshape(p[ps_index.ravel().tolist()], ps_index.shape[1], n_int)
-    x_last, pt = x[x_off[n_int]:n_x], p[pt_index.tolist()]
+    y_last, pt = x[node_off[n_int]:n_x], p[pt_index.tolist()]
 
     costs, g_stages = interpreted["stage_fg"].map(n_int)(z_all, ps_all)
     f = ca.sum2(costs)
-    g_last = interpreted["terminal_g"](x_last, pt)
+    g_last = interpreted["terminal_g"](y_last, pt)
     g = ca.vertcat(ca.vec(g_stages), g_last)
 
     grads = functions["stage_grad"].map(n_int)(z_all, ps_all)
@@ -347,18 +520,18 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, compiler: Compiler | None 
     jr, jc = _triplets(patterns["jac"])
     lr, lc = _triplets(patterns["jac_last"])
     jac_rows = np.concatenate([(g_off + jr[None, :]).ravel(), t0 + lr])
-    jac_cols = np.concatenate([z_index[:, jc].ravel(), x_off[n_int] + lc])
+    jac_cols = np.concatenate([z_index[:, jc].ravel(), node_off[n_int] + lc])
     jac_g = _assemble(n_g, n_x, jac_rows, jac_cols,
-                      ca.vertcat(ca.vec(jac_nz), functions["terminal_jac"](x_last, pt)))
+                      ca.vertcat(ca.vec(jac_nz), functions["terminal_jac"](y_last, pt)))
 
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_g)
-    hess_nz = functions["stage_hess"].map(n_int)(z_all, ps_all, lam_f, ca.reshape(lam_g[0:t0], rows, n_int))
+    hess_nz = functions["stage_hess"].map(n_int)(z_all, ps_all, lam_f, ca.reshape(lam_g[0:t0], per_stage, n_int))
     hr, hc = _triplets(patterns["hess"])
     er, ec = _triplets(patterns["hess_last"])
-    hess_rows = np.concatenate([z_index[:, hr].ravel(), x_off[n_int] + er])
-    hess_cols = np.concatenate([z_index[:, hc].ravel(), x_off[n_int] + ec])
+    hess_rows = np.concatenate([z_index[:, hr].ravel(), node_off[n_int] + er])
+    hess_cols = np.concatenate([z_index[:, hc].ravel(), node_off[n_int] + ec])
     hess = _assemble(n_x, n_x, hess_rows, hess_cols,
-                     ca.vertcat(ca.vec(hess_nz), functions["terminal_hess"](x_last, pt, lam_g[t0:])))
+                     ca.vertcat(ca.vec(hess_nz), functions["terminal_hess"](y_last, pt, lam_g[t0:])))
 
     derivatives = {
         "grad_f": ca.Function("grad_f", [x, p], [f, grad_f], ["x", "p"], ["f", "grad_f_x"]),
@@ -369,11 +542,6 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, compiler: Compiler | None 
     }
     layout = Layout(
         n_x=n_x, n_g=n_g, n_p=pc.n, base=base, joints=joints, velocity=velocity, acceleration=acceleration,
-        force=force, g_integration=per_interval(g_int), g_base_wrench=per_interval(g_wrench),
-        g_effort=per_interval(g_eff), g_cone=per_interval(g_cone),
-        g_slot=np.concatenate([per_interval(g_slot), (t0 + t_slot)[None]]),
-        g_guard=np.concatenate([per_interval(g_guard), (t0 + t_guard)[None]]),
-        g_stick=per_interval(g_stick), g_goal_position=t0 + t_pos, g_goal_rotation=t0 + t_rot,
-        p_dt=p_dt, p_slot=p_slot, p_surface=p_surface, p_goal=p_goal, p_reference_joints=p_ref, p_weights=p_w,
-        interval_phase=interval_phase)
+        force=force, rows=rows, p_dt=p_dt, p_slot=p_slot, p_surface=p_surface, p_goal=p_goal,
+        p_reference_joints=p_ref, p_weights=p_w, interval_phase=interval_phase)
     return {"x": x, "p": p, "f": f, "g": g}, derivatives, layout

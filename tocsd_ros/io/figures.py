@@ -23,6 +23,7 @@ from matplotlib.patches import Patch  # noqa: E402
 
 from ..core.environment import Environment, Surface  # noqa: E402
 from ..core.result import Trajectory  # noqa: E402
+from ..core.transcription import friction_pyramid  # noqa: E402
 from ..core.robot import RobotModel  # noqa: E402
 from .meshes import interpolate_configurations, posed_triangles, robot_meshes  # noqa: E402
 
@@ -138,23 +139,26 @@ def _surface_for(environment: Environment, trajectory: Trajectory, index: int) -
 
 
 def friction_margins(trajectory: Trajectory, environment: Environment) -> np.ndarray:
-    """(K, E) mu f_n - |f_t| in newtons on each interval in contact (NaN when free)."""
-    K, E = trajectory.forces.shape[:2]
-    out = np.full((K, E), np.nan)
-    for k in range(K):
+    """(rows of forces, E) margin of each force inside the TO's friction pyramid, in newtons: the
+    smallest of f_n and mu f_n - |f_u|, mu f_n - |f_v| (NaN when free)."""
+    n_rows, E = trajectory.forces.shape[:2]
+    out = np.full((n_rows, E), np.nan)
+    for k in range(n_rows):
         for e in range(E):
             surface = _surface_for(environment, trajectory, int(trajectory.surface[k, e]))
             if surface is None:
                 continue
-            f = trajectory.forces[k, e]
-            fn = float(f @ surface.normal)
-            out[k, e] = surface.friction * fn - float(np.linalg.norm(f - fn * surface.normal))
+            rows = friction_pyramid(trajectory.forces[k, e], surface.normal, surface.axis_u, surface.axis_v,
+                                    surface.friction)
+            out[k, e] = min(float(rows[0]), *(-float(r) for r in rows[1:]))
     return out
 
 
-def _steps(times: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Interval values as a step curve (value k held on [t_k, t_k+1])."""
-    return times, np.append(values, values[-1:], axis=0)
+def _control_curve(trajectory: Trajectory, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
+    """Controls as the TO interpolates them: linear between nodes, or held over each interval."""
+    if trajectory.control_interpolation == "first_order_hold":
+        return trajectory.times, values, "default"
+    return trajectory.times, np.append(values, values[-1:], axis=0), "steps-post"
 
 
 def plot_forces(trajectory: Trajectory, environment: Environment, path: Path) -> Path:
@@ -164,15 +168,15 @@ def plot_forces(trajectory: Trajectory, environment: Environment, path: Path) ->
     margins = friction_margins(trajectory, environment)
     fig, (ax_f, ax_m) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for e, name in enumerate(names):
-        ax_f.plot(*_steps(trajectory.times, norms[:, e]), drawstyle="steps-post", color=colors[name],
-                  label=ee_label(name))
+        times, values, style = _control_curve(trajectory, norms[:, e])
+        ax_f.plot(times, values, drawstyle=style, color=colors[name], label=ee_label(name))
         if np.isfinite(margins[:, e]).any():
-            ax_m.plot(*_steps(trajectory.times, margins[:, e]), drawstyle="steps-post", color=colors[name],
-                      label=ee_label(name))
+            times, values, style = _control_curve(trajectory, margins[:, e])
+            ax_m.plot(times, values, drawstyle=style, color=colors[name], label=ee_label(name))
     ax_f.set_ylabel("contact force |f| [N]")
     ax_f.set_title("Contact forces")
     ax_m.axhline(0.0, color="red", linestyle="--", linewidth=1, label="cone boundary")
-    ax_m.set_ylabel(r"friction margin $\mu f_n - |f_t|$ [N]")
+    ax_m.set_ylabel("friction pyramid margin [N]")
     ax_m.set_xlabel("time [s]")
     for ax in (ax_f, ax_m):
         ax.legend(loc="best", fontsize=8)
@@ -277,7 +281,7 @@ def surface_quads(surface: Surface, points: np.ndarray, slab: bool = True) -> np
         return np.zeros((0, 4, 3))
     us = np.linspace(u0, u1, max(1, math.ceil((u1 - u0) / TILE)) + 1)
     vs = np.linspace(v0, v1, max(1, math.ceil((v1 - v0) / TILE)) + 1)
-    down = -SLAB_THICKNESS * surface.normal
+    down = -max(surface.thickness, SLAB_THICKNESS) * surface.normal  # solids at their own depth
     quads = []
     for a, b in zip(us[:-1], us[1:]):
         for c, d in zip(vs[:-1], vs[1:]):
