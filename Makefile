@@ -100,7 +100,7 @@ plan: setup
 	$(ROS_ENV) $(VENV_ABS)/bin/tocsd plan --scenario handrails --seed 1 --out out/handrails
 
 test: setup
-	$(ROS_ENV) OMP_NUM_THREADS=1 $(PY) -m pytest -q $(PYTEST_ARGS)
+	$(ROS_ENV) OMP_NUM_THREADS=1 $(PY) -m pytest -q -rs $(PYTEST_ARGS)
 
 lock:
 	$(PY) tocsd_ros/devtools/make_lock.py $(LOCK)

@@ -162,9 +162,9 @@ def test_html_animation_draws_in_headless_chromium(rendered, tmp_path):
 
 
 def test_render_main_on_a_recording(fixture, tmp_path):
-    """``tocsd render FILE.mcap``: a plan written by recording.write_plan renders with its CEM figure."""
+    """``tocsd render FILE.mcap``: a plan written by recorder.write_plan renders with its CEM figure."""
     from tocsd_ros.core.planner import request_for_scenario
-    from tocsd_ros.io.recording import write_plan
+    from tocsd_ros.ros.recorder import write_plan
     from tocsd_ros.io.render import render_main
 
     plan = _fake_plan(fixture[0])
@@ -173,3 +173,28 @@ def test_render_main_on_a_recording(fixture, tmp_path):
     assert render_main([str(recording), "--out", str(tmp_path / "out")]) == 0
     written = sorted(p.name for p in (tmp_path / "out").iterdir())
     assert written == sorted([f"{n}.png" for n in FIGURES] + ["animation.html"])
+
+
+def test_render_uses_the_environment_recorded_in_the_file(fixture, tmp_path, monkeypatch):
+    """A plan with a custom surface is drawn against the recorded scene, not the scenario's preset."""
+    from tocsd_ros.core.environment import make_surface
+    from tocsd_ros.core.planner import request_for_scenario
+    from tocsd_ros.io import render
+    from tocsd_ros.ros.recorder import write_plan
+
+    block = make_surface("custom_block", (1.2, 0.3, 0.25), (0, 0, 1), (1, 0, 0), 0.3, 0.2, 0.6, (), None,
+                         thickness=0.25)
+    request = request_for_scenario("flat", extra_surfaces=(block,))
+    plan = _fake_plan(fixture[0])
+    plan.scenario = "flat"
+    recording = write_plan(plan, request, tmp_path / "rec")
+    seen = []
+    real = render.render_plan
+    monkeypatch.setattr(render, "render_plan", lambda result, env, robot, out: seen.append(env) or
+                        real(result, env, robot, out))
+    assert render.render_main([str(recording), "--out", str(tmp_path / "out")]) == 0
+    (environment,) = seen
+    assert [s.name for s in environment.surfaces] == [s.name for s in request.environment.surfaces]
+    assert "custom_block" in [s.name for s in environment.surfaces]
+    assert environment.surfaces[-1].thickness == 0.25
+    assert environment.surfaces[-1].origin.tolist() == [1.2, 0.3, 0.25]

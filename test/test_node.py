@@ -6,6 +6,7 @@ tests of the request conversions/validation that need no node.
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -31,15 +32,16 @@ def _ros_env() -> dict[str, str]:
     return env
 
 
-def _stop(proc: subprocess.Popen, timeout: float = 30.0) -> int:
-    """SIGTERM by PID, then SIGKILL if it does not exit."""
+def _stop(proc: subprocess.Popen, timeout: float = 30.0, signum: int = signal.SIGTERM) -> tuple[int, float]:
+    """Signal by PID, then SIGKILL if it does not exit; (exit code, seconds from the signal to the exit)."""
+    t0 = time.monotonic()
     if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(signum)
         try:
-            return proc.wait(timeout)
+            return proc.wait(timeout), time.monotonic() - t0
         except subprocess.TimeoutExpired:
             proc.kill()
-    return proc.wait()
+    return proc.wait(), time.monotonic() - t0
 
 
 def _request(preset: str = "flat", **options):
@@ -70,19 +72,39 @@ def recording_dir(tmp_path_factory):
     return tmp_path_factory.mktemp("plans")
 
 
+STALE_PLAN_ID = "stale0000001"
+
+
+def _leave_partial_recording(directory: Path) -> Path:
+    """A recording as a killed planner leaves it: request written, never closed."""
+    from tocsd_ros.ros.recorder import PlanRecorder
+
+    recorder = PlanRecorder(directory, STALE_PLAN_ID)
+    recorder.request({"robot": "talos", "environment": {"preset": "flat", "surfaces": []},
+                      "goal": {"base_displacement": {"x": 0.0, "y": 0.0, "z": 0.0}, "constrain_full_posture": False},
+                      "options": {}})
+    return recorder.partial_path  # the file object is dropped unclosed, like a crash
+
+
 @pytest.fixture(scope="module")
-def node_process(recording_dir, tmp_path_factory):
-    log = (tmp_path_factory.mktemp("node") / "planner.log").open("w")
+def node_log(tmp_path_factory):
+    return tmp_path_factory.mktemp("node") / "planner.log"
+
+
+@pytest.fixture(scope="module")
+def node_process(recording_dir, node_log):
+    _leave_partial_recording(recording_dir)
+    log = node_log.open("w")
     proc = subprocess.Popen([str(VENV_BIN / "planner"), "--ros-args", "-p", "workers:=2",
                              "-p", f"recording_dir:={recording_dir}", "-p", "queue_policy:=reject"],
                             env=_ros_env(), stdout=log, stderr=subprocess.STDOUT)
     try:
         yield proc
     finally:
-        code = _stop(proc)
+        code, seconds = _stop(proc)
         log.close()
-        print(Path(log.name).read_text()[-4000:])
-    assert code == 0, f"planner exited with {code} on SIGTERM"
+        print(node_log.read_text()[-4000:])
+    assert code == 0 and seconds <= 10, f"planner exited with {code} {seconds:.1f} s after SIGTERM"
 
 
 class Client:
@@ -272,29 +294,66 @@ def test_action_plans_with_feedback(client, first_plan):
     assert feedback[-1].feedback.progress.evaluated >= 1
 
 
-def test_cancel_a_running_goal_while_busy_requests_are_refused(client, first_plan):
+# Candidates that stay infeasible for many iterations (a long walk in two short free phases): each solve
+# runs for seconds, so a cancel or a time limit lands while a candidate is still solving.
+SLOW = dict(seed=5, population_size=4, elites=2, max_iterations=20, max_solver_iterations=80)
+SLOW_GOAL = (1.6, 0.0, 0.0)
+
+
+def _slow_goal(**options):
+    goal = _goal(**{**SLOW, **options})
+    goal.goal.base_displacement.x, goal.goal.constrain_full_posture = SLOW_GOAL[0], True
+    return goal
+
+
+def test_cancel_right_after_the_first_feedback_is_prompt_and_keeps_the_best_plan(client, first_plan):
     from action_msgs.msg import GoalStatus
+    from mcap_ros2.reader import read_ros2_messages
     from tocsd_msgs.srv import PlanMotion
+    from tocsd_ros.io.recording import load_plan
 
     feedback = []
-    # Few solver iterations: candidates stay infeasible, so the search runs until cancelled.
-    goal = _goal(seed=5, population_size=4, elites=2, max_iterations=5, max_solver_iterations=2)
-    handle = client.wait(client.action.send_goal_async(goal, feedback_callback=feedback.append), 30)
+    handle = client.wait(client.action.send_goal_async(_slow_goal(), feedback_callback=feedback.append), 30)
     assert handle.accepted
     assert client.spin_until(lambda: feedback, PLAN_TIMEOUT_S), "no feedback from the running goal"
+    progress = feedback[0].feedback.progress
+    assert progress.evaluated < SLOW["population_size"], "the first population was already complete"
 
     busy = client.call(_request(), timeout=30)
     assert busy.error_code == PlanMotion.Response.BUSY and "busy" in busy.message
-    params = client.wait(client.params.call_async(_get_parameters("workers")), 10)
-    assert params.values[0].integer_value == 2  # parameters answered while planning
-
     t0 = time.monotonic()
     client.wait(handle.cancel_goal_async(), 30)
     outcome = client.wait(handle.get_result_async())
-    print(f"cancel honoured after {time.monotonic() - t0:.1f} s")
+    latency = time.monotonic() - t0
+    print(f"cancel honoured after {latency:.2f} s ({progress.evaluated} candidates evaluated at the first feedback)")
     assert outcome.status == GoalStatus.STATUS_CANCELED
-    assert outcome.result.error_code == PlanMotion.Response.CANCELLED
-    assert Path(outcome.result.recording_path).is_file()  # cancelled plans are recorded too
+    result = outcome.result
+    assert result.error_code == PlanMotion.Response.CANCELLED and "cancelled" in result.message
+    assert latency <= 2.0, f"cancel took {latency:.2f} s"
+    assert result.joint_trajectory.points, "the best plan so far is not attached"
+    params = client.wait(client.params.call_async(_get_parameters("workers")), 10)
+    assert params.values[0].integer_value == 2  # parameters answered after the cancel
+
+    recorded = load_plan(result.recording_path)  # cancelled plans are recorded too, with the best plan
+    assert recorded.code.name == "CANCELLED" and recorded.polish is None
+    assert len(recorded.trajectory.times) == len(result.joint_trajectory.points)
+    (answer,) = [m.ros_msg for m in read_ros2_messages(result.recording_path, topics=["/tocsd/result"])]
+    assert answer.error_code == PlanMotion.Response.CANCELLED and answer.plan_id == result.plan_id
+
+
+def test_time_limit_is_answered_within_two_seconds_of_it(client, first_plan):
+    from tocsd_msgs.srv import PlanMotion
+
+    limit = 4.0
+    request = _request(**{**SLOW, "time_limit": limit})
+    request.goal.base_displacement.x, request.goal.constrain_full_posture = SLOW_GOAL[0], True
+    t0 = time.monotonic()
+    response = client.call(request, timeout=120)
+    elapsed = time.monotonic() - t0
+    print(f"time limit {limit} s answered after {elapsed:.2f} s: {response.message}")
+    assert response.error_code in (PlanMotion.Response.TIMEOUT, PlanMotion.Response.SUCCESS), response.message
+    if response.error_code == PlanMotion.Response.TIMEOUT:
+        assert elapsed <= limit + 2.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -315,7 +374,7 @@ def test_recording_holds_the_same_trajectory(first_plan, recording_dir):
 
     path = Path(first_plan.recording_path)
     assert path.parent == recording_dir and path.suffix == ".mcap"
-    assert not list(recording_dir.glob("*.partial"))
+    assert [p.name.split("_", 1)[1] for p in recording_dir.glob("*.partial")] == [f"{STALE_PLAN_ID}.mcap.partial"]
     expected = first_plan.joint_trajectory
 
     def same(points) -> None:
@@ -330,15 +389,32 @@ def test_recording_holds_the_same_trajectory(first_plan, recording_dir):
     for m in read_ros2_messages(str(path)):
         topics.setdefault(m.channel.topic, []).append(m.ros_msg)
     same(topics["/tocsd/joint_trajectory"][0].points)
-    assert topics["/tocsd/response"][0].plan_id == first_plan.plan_id
+    assert topics["/tocsd/result"][0].plan_id == first_plan.plan_id
+    assert topics["/tocsd/result"][0].joint_trajectory == topics["/tocsd/joint_trajectory"][0]
     assert len(topics["/tocsd/progress"]) >= 1
     assert topics["/tocsd/request"][0].options.population_size == TINY["population_size"]
+    assert topics["/tocsd/request"][0].plan_id == first_plan.plan_id
 
+    decoded = 0
     with AnyReader([path]) as reader:
-        connections = [c for c in reader.connections if c.topic == "/tocsd/joint_trajectory"]
-        (message,) = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=connections)]
-        assert list(message.joint_names) == list(expected.joint_names)
-        same(message.points)
+        for connection, _, raw in reader.messages():  # every channel decodes
+            message = reader.deserialize(raw, connection.msgtype)
+            decoded += 1
+            if connection.topic == "/tocsd/joint_trajectory":
+                assert list(message.joint_names) == list(expected.joint_names)
+                same(message.points)
+    assert decoded == sum(len(v) for v in topics.values())
+
+
+def test_node_reports_partial_recordings_at_start_and_they_recover(node_process, first_plan, recording_dir,
+                                                                   node_log):
+    (partial,) = recording_dir.glob("*.partial")
+    assert f"partial recording from an interrupted run: {partial}" in node_log.read_text()
+    assert f"tocsd recover {partial}" in node_log.read_text()
+    out = subprocess.run([str(VENV_BIN / "tocsd"), "recover", str(partial)], capture_output=True, text=True,
+                         timeout=60, env=_ros_env())
+    assert out.returncode == 0 and "(1 messages)" in out.stdout, out.stdout + out.stderr
+    assert not partial.exists() and partial.with_name(partial.name[:-len(".partial")]).is_file()
 
 
 def test_replay_republishes_the_recorded_trajectory(client, first_plan):
@@ -349,19 +425,35 @@ def test_replay_republishes_the_recorded_trajectory(client, first_plan):
 
     recorded = deserialize_message(_recorded_raw(first_plan.recording_path, "/tocsd/joint_trajectory"),
                                    JointTrajectory)
+    from tf2_msgs.msg import TFMessage
+    from tocsd_ros.io.recording import load_plan
+
+    traj = load_plan(first_plan.recording_path).trajectory
     latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    received, states = [], []
+    received, states, tfs = [], [], []
     subs = [client.node.create_subscription(JointTrajectory, "/tocsd/joint_trajectory", received.append, latched),
-            client.node.create_subscription(JointState, "/joint_states", states.append, 100)]
-    proc = subprocess.Popen([str(VENV_BIN / "replay"), first_plan.recording_path, "--rate", "0", "--hold", "5"],
+            client.node.create_subscription(JointState, "/joint_states", states.append, 1000),
+            client.node.create_subscription(TFMessage, "/tf", tfs.append, 1000)]
+    # Wait until the subscriptions are matched, then replay at real time so nothing is dropped.
+    proc = subprocess.Popen([str(VENV_BIN / "replay"), first_plan.recording_path, "--rate", "10", "--hold", "3",
+                             "--start-delay", "2"],
                             env=_ros_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        assert client.spin_until(lambda: received, 30), "no JointTrajectory from replay"
+        n = len(traj.times)
+        assert client.spin_until(lambda: received and len(states) >= n and len(tfs) >= n, 60), \
+            f"replay: {len(received)} trajectories, {len(states)}/{n} joint states, {len(tfs)}/{n} tf"
         assert received[0] == recorded
         assert received[0].points == first_plan.joint_trajectory.points
-        out, _ = proc.communicate(timeout=30)
+        last_states = states[-n:]
+        assert [list(s.name) for s in last_states[:1]] == [traj.joint_names]
+        assert np.array_equal([s.position for s in last_states], traj.q[:, 7:])
+        last_tf = [m.transforms[0] for m in tfs[-n:]]
+        assert {t.header.frame_id for t in last_tf} == {"world"} and last_tf[0].child_frame_id
+        assert np.array_equal([[t.transform.translation.x, t.transform.translation.y, t.transform.translation.z,
+                                t.transform.rotation.w] for t in last_tf], traj.q[:, [0, 1, 2, 6]])
+        out, _ = proc.communicate(timeout=60)
         assert proc.returncode == 0, out
-        assert "skipping /tf" in out or "/tf" not in out
+        assert "skipping" not in out, out
     finally:
         _stop(proc)
         for s in subs:
@@ -486,3 +578,87 @@ def test_plan_slot_rejects_queues_and_gives_up():
     assert not queue.busy
     with pytest.raises(ValueError):
         PlanSlot("drop", 1)
+
+
+# ---------------------------------------------------------------------------------------------
+# (f) PlanClient and `tocsd call`, from separate processes
+# ---------------------------------------------------------------------------------------------
+TASK_YAML = """
+robot: talos
+environment:
+  preset: flat
+goal:
+  base_displacement: [0.3, 0, 0]      # ints on purpose: the client makes them floats
+  constrain_full_posture: true
+options: {population_size: 2, elites: 1, max_iterations: 2, free_phases: 2, seed: 3}
+"""
+
+CLIENT_SCRIPT = """
+import json, sys
+from tocsd_ros.client import PlanClient
+with PlanClient(wait_s=60) as client:
+    request = client.request(preset="flat", goal=(0.3, 0, 0), constrain_full_posture=True,
+                             options={"population_size": 2, "elites": 1, "max_iterations": 2, "free_phases": 2,
+                                      "seed": 4})
+    progress = []
+    outcome = client.plan(request, action=True, timeout_s=600, on_progress=progress.append)
+    print(json.dumps(dict(outcome.summary(), progress=len(progress), first_x=outcome.joint_trajectory.points[0]
+                          .positions[0] if outcome.has_trajectory else None,
+                          goal_z=request.goal.base_displacement.z)))
+"""
+
+
+def test_plan_client_from_a_plain_script(node_process, first_plan):
+    proc = subprocess.run([sys.executable, "-c", CLIENT_SCRIPT], capture_output=True, text=True, timeout=600,
+                          env=_ros_env())
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["status"] == "succeeded" and summary["code"] in ("SUCCESS", "NO_FEASIBLE_PLAN")
+    assert summary["progress"] >= 1 and summary["goal_z"] == 0.0
+    assert summary["recording_path"].endswith(f"_{summary['plan_id']}.mcap") and summary["points"] > 0
+
+
+def test_tocsd_call_with_a_task_file(node_process, first_plan, tmp_path):
+    task = tmp_path / "task.yaml"
+    task.write_text(TASK_YAML)
+    proc = subprocess.run([str(VENV_BIN / "tocsd"), "call", str(task)], capture_output=True, text=True,
+                          timeout=600, env=_ros_env())
+    summary = json.loads(proc.stdout)
+    assert proc.returncode == (0 if summary["feasible"] else 1), proc.stderr
+    assert summary["code"] == "SUCCESS" and summary["points"] > 0 and summary["status"] == "answered"
+
+    bad = tmp_path / "bad.yaml"  # caught before anything is sent: exit 2 with the node's code and message
+    bad.write_text(TASK_YAML.replace("seed: 3", "seed: 3, speed: 2"))
+    proc = subprocess.run([str(VENV_BIN / "tocsd"), "call", str(bad)], capture_output=True, text=True, timeout=120,
+                          env=_ros_env())
+    assert proc.returncode == 2 and "INVALID_REQUEST" in proc.stderr and "speed" in proc.stderr, proc.stderr
+    bad.write_text(TASK_YAML.replace("preset: flat", "preset: moon"))
+    proc = subprocess.run([str(VENV_BIN / "tocsd"), "call", str(bad)], capture_output=True, text=True, timeout=120,
+                          env=_ros_env())
+    assert proc.returncode == 2 and "UNKNOWN_ENVIRONMENT" in proc.stderr, proc.stderr
+
+
+def test_client_builds_typed_requests_and_refuses_bad_ones():
+    from tocsd_ros.client import build_request
+    from tocsd_ros.core.errors import ErrorCode, PlanningError
+
+    request = build_request(preset="", surfaces=[dict(name="pad", origin=[0, 0, 0], normal=[0, 0, 1],
+                                                      axis_u=[1, 0, 0], half_length_u=1, half_length_v=1,
+                                                      friction=1, thickness=0)],
+                            goal=[1, 0, 0], options={"time_limit": 5, "seed": 2})
+    s = request.environment.surfaces[0]
+    assert isinstance(s.normal.z, float) and s.normal.z == 1.0 and isinstance(request.options.time_limit, float)
+    assert request.goal.base_displacement.x == 1.0 and request.options.use_seed and request.options.seed == 2
+    for kwargs, code, fragment in [
+        (dict(robot="r2d2"), ErrorCode.UNKNOWN_ROBOT, "known robots"),
+        (dict(preset="flat", options={"populaton_size": 3}), ErrorCode.INVALID_REQUEST, "population_size"),
+        (dict(preset="flat", goal=[0, 0]), ErrorCode.INVALID_REQUEST, "three numbers"),
+        (dict(preset="flat", goal=["a", 0, 0]), ErrorCode.INVALID_REQUEST, "a number is required"),
+        (dict(preset="flat", options={"elites": -1}), ErrorCode.INVALID_REQUEST, ">= 0"),
+        (dict(preset="", surfaces=[dict(name="pad", origin=[0, 0, 0], normal=[0, 0, 1], axis_u=[1, 0, 0],
+                                        half_length_u=1, half_length_v=1, friction=1,
+                                        allowed_end_effectors=["tail"])]), ErrorCode.INVALID_REQUEST, "tail"),
+    ]:
+        with pytest.raises(PlanningError) as info:
+            build_request(**kwargs)
+        assert info.value.code is code and fragment in info.value.message, info.value.message

@@ -6,10 +6,12 @@ from typing import Callable, Sequence
 
 
 def bench_main(argv: Sequence[str]) -> int:
+    from .load import bench_load, bench_shutdown
     from .pool import bench_pool
     from .trajopt import bench_trajopt
 
-    commands: dict[str, Callable[[Sequence[str]], int]] = {"trajopt": bench_trajopt, "pool": bench_pool}
+    commands: dict[str, Callable[[Sequence[str]], int]] = {"trajopt": bench_trajopt, "pool": bench_pool,
+                                                           "load": bench_load, "shutdown": bench_shutdown}
     try:
         from .experiments import bench_experiments, bench_report
 

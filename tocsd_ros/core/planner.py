@@ -318,7 +318,7 @@ class _PlanRun:
             return None
         budget = self.scenario.trajopt.polish_iterations
         payload = self._payload(self.best.trajectory.schedule, budget, self.best.warm_start, polish=True)
-        outcome = self.executor.evaluate(evaluate_candidate, [payload])[0]
+        outcome = self.executor.evaluate(evaluate_candidate, [payload], should_interrupt=self._stop_requested)[0]
         if not isinstance(outcome, TrajOptResult):
             return {"failure": getattr(outcome, "reason", repr(outcome))}
         info = {"violations_before": self.best.violations, "violations_after": outcome.violations,
@@ -331,7 +331,10 @@ class _PlanRun:
     def _result(self, polish: dict | None) -> PlanResult:
         best = self.best
         feasible = bool(best and best.feasible)
-        if feasible:
+        if self.stop_reason is ErrorCode.CANCELLED:  # honoured even when the best so far is feasible
+            code = ErrorCode.CANCELLED
+            message = "cancelled; returning the best plan so far" + (" (feasible)" if feasible else "")
+        elif feasible:
             code, message = ErrorCode.SUCCESS, "feasible plan found"
         elif self.stop_reason is not None:
             code = self.stop_reason

@@ -1,7 +1,7 @@
 """``replay FILE.mcap [--rate R] [--loop] [--hold S]``: republish a recorded plan.
 
 Republishes the recorded trajectories, contact sequence, joint states, markers, robot description and
-(when tf2_msgs can be imported) /tf on their recorded topics, with their recorded timing scaled by
+/tf (world -> base link, ``tf2_msgs/TFMessage``, built into the venv by ``make setup``) on their recorded topics, with their recorded timing scaled by
 ``--rate`` (0 = as fast as possible). The exact recorded CDR bytes are published, so subscribers get
 exactly the recorded messages. Final results and the robot description are transient local (depth 1),
 so late subscribers get them too; after the last pass the node stays up ``--hold`` seconds for them.
@@ -36,9 +36,11 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--loop", action="store_true", help="repeat until interrupted")
     parser.add_argument("--hold", type=float, default=2.0,
                         help="seconds to stay up after the last pass, for late subscribers (default 2)")
+    parser.add_argument("--start-delay", type=float, default=0.0,
+                        help="seconds to wait before the first pass, so that subscribers can connect (default 0)")
     args = parser.parse_args(argv)
-    if args.rate < 0 or args.hold < 0:
-        parser.error("--rate and --hold must be >= 0")
+    if args.rate < 0 or args.hold < 0 or args.start_delay < 0:
+        parser.error("--rate, --hold and --start-delay must be >= 0")
     if not args.file.is_file():
         parser.error(f"no such file: {args.file}")
     return args
@@ -106,6 +108,9 @@ def replay_main(argv: list[str] | None = None) -> int:
         node = ReplayNode(messages)
         node.get_logger().info(f"replaying {len(node.messages)} messages from {args.file} "
                                f"(rate {args.rate or 'max'}{', loop' if args.loop else ''})")
+        deadline = time.monotonic() + args.start_delay
+        while rclpy.ok() and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
         while True:
             node.play(args.rate)
             if not args.loop:
