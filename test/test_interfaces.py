@@ -63,7 +63,7 @@ def test_message_fields():
     assert Surface.get_fields_and_field_types() == {
         'name': 'string', 'origin': 'geometry_msgs/Point', 'normal': 'geometry_msgs/Vector3',
         'axis_u': 'geometry_msgs/Vector3', 'half_length_u': 'double',
-        'half_length_v': 'double', 'friction': 'double',
+        'half_length_v': 'double', 'friction': 'double', 'thickness': 'double',
         'allowed_end_effectors': 'sequence<string>'}
     assert Environment.get_fields_and_field_types() == {
         'preset': 'string', 'surfaces': 'sequence<tocsd_msgs/Surface>'}
@@ -96,6 +96,14 @@ def test_service_and_action_definitions():
     # Defaults are the "use configured default" values.
     options = PlanMotion.Request().options
     assert (options.population_size, options.use_seed, options.time_limit) == (0, False, 0.0)
+
+
+def test_recorded_message_types_mirror_the_service():
+    from tocsd_msgs.msg import PlanRequest, PlanResult
+
+    assert PlanRequest.get_fields_and_field_types() == {'plan_id': 'string', **REQUEST_FIELDS}
+    assert PlanResult.get_fields_and_field_types() == RESPONSE_FIELDS
+    assert {k: getattr(PlanResult, k) for k in ERROR_CODES} == ERROR_CODES
 
 
 def test_definition_files_installed():

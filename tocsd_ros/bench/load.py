@@ -30,9 +30,12 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
-FLAT_OPTIONS = dict(population_size=2, elites=1, max_iterations=2, free_phases=2)
-# A search that keeps both workers busy for a while (few solver iterations: candidates stay infeasible).
-LONG_OPTIONS = dict(population_size=4, elites=2, max_iterations=20, free_phases=2, max_solver_iterations=3)
+# The cheap flat plan: one CEM iteration of two candidates with a small Ipopt budget (a few seconds with
+# built solvers; the verdict does not matter here, the node's behaviour does).
+FLAT_OPTIONS = dict(population_size=2, elites=1, max_iterations=1, free_phases=2, max_solver_iterations=5)
+# A search that keeps both workers busy for a while: candidates of some seconds each, many iterations.
+LONG_OPTIONS = dict(population_size=4, elites=2, max_iterations=20, free_phases=2, max_solver_iterations=15)
+MID_PLAN_WAIT_S = (1.0, 4.0)  # shutdown: how long after the goal was accepted the signal comes
 
 
 def ros_environment(domain_id: int | None = None) -> dict[str, str]:
@@ -264,7 +267,7 @@ def worker_killed(workdir: Path, env: dict[str, str]) -> dict:
     with running_node(workdir, env, "worker_kill") as node, _client(env) as client:
         _wait_ready(client, node)
         client.plan(_request(seed=5), timeout_s=600)  # warm
-        handle = client.send(_request(seed=6, **LONG_OPTIONS))
+        handle = client.send(_request(seed=6, **{**LONG_OPTIONS, "max_iterations": 1}))
         deadline = time.monotonic() + 300
         while not handle.progress and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -389,9 +392,9 @@ def shutdown_once(workdir: Path, env: dict[str, str], mode: str, index: int, sig
             handles.append(client.send(_request(seed=index + 1, **LONG_OPTIONS)))
             if mode == "queued":
                 handles.append(client.send(_request(seed=index + 2)))
-            deadline = time.monotonic() + 240
-            while not handles[0].progress and time.monotonic() < deadline:
-                time.sleep(0.05)
+            # A fresh node builds its solvers first; the signal lands during the build or a solve.
+            low, high = MID_PLAN_WAIT_S
+            time.sleep(low + (high - low) * ((index * 0.37) % 1.0))
         else:
             time.sleep(0.2 + 0.1 * (index % 5))
         workers = node.workers()
