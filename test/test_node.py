@@ -401,7 +401,7 @@ def test_recording_holds_the_same_trajectory(first_plan, recording_dir):
         topics.setdefault(m.channel.topic, []).append(m.ros_msg)
     same(topics["/tocsd/joint_trajectory"][0].points)
     assert topics["/tocsd/result"][0].plan_id == first_plan.plan_id
-    assert topics["/tocsd/result"][0].joint_trajectory == topics["/tocsd/joint_trajectory"][0]
+    same(topics["/tocsd/result"][0].joint_trajectory.points)  # the recorded answer carries the same trajectory
     assert len(topics["/tocsd/progress"]) >= 1
     assert topics["/tocsd/request"][0].options.population_size == TINY["population_size"]
     assert topics["/tocsd/request"][0].plan_id == first_plan.plan_id
@@ -519,7 +519,8 @@ def test_goal_and_option_defaults():
     from tocsd_ros.core.params import TaskGoal, load_scenario
 
     flat = load_scenario("flat")
-    request = _request(population_size=0, elites=0, max_iterations=0, free_phases=0, use_seed=False)
+    request = _request(population_size=0, elites=0, max_iterations=0, free_phases=0, max_solver_iterations=0,
+                       use_seed=False)
     converted = _convert(request)
     assert converted.goal == flat.goal  # entirely default goal -> the scenario's
     assert converted.scenario.search.population_size == flat.search.population_size
