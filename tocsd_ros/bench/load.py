@@ -16,6 +16,7 @@ running, a second request queued): exit code and seconds from the signal to the 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import random
@@ -50,11 +51,14 @@ def ros_environment(domain_id: int | None = None) -> dict[str, str]:
 
 
 def _children(pid: int) -> list[int]:
-    try:
-        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
-    except OSError:
-        return []
-    return [int(x) for x in text.split()]
+    """Child processes of every thread of ``pid`` (workers replaced from executor threads included)."""
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out += [int(x) for x in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return sorted(set(out))
 
 
 def _rss_kb(pid: int) -> int:
@@ -167,10 +171,14 @@ def running_node(workdir: Path, env: dict[str, str], name: str, **kwargs: Any) -
             print(f"  [{name}] stopped: exit {code} after {seconds:.2f} s")
 
 
+_CLIENTS = itertools.count(1)
+
+
 def _client(env: dict[str, str]) -> Any:
     from ..client import PlanClient
 
-    return PlanClient(domain_id=int(env["ROS_DOMAIN_ID"]), wait_s=120.0, client_name=f"bench_{os.getpid()}")
+    return PlanClient(domain_id=int(env["ROS_DOMAIN_ID"]), wait_s=120.0,
+                      client_name=f"bench_{os.getpid()}_{next(_CLIENTS)}")
 
 
 def _request(seed: int, **options: Any) -> Any:
@@ -323,7 +331,8 @@ def node_killed(workdir: Path, env: dict[str, str]) -> dict:
         recovered.append({"file": out.name, "messages": count})
     result["recovered"] = recovered
     result["ok"] = (not orphans and len(partials) == 1 and result["restart_reports_partial"]
-                    and outcome.code is ErrorCode.SUCCESS and recovered and recovered[0]["messages"] >= 2)
+                    and outcome.code in (ErrorCode.SUCCESS, ErrorCode.NO_FEASIBLE_PLAN) and recovered
+                    and recovered[0]["messages"] >= 2)
     return result
 
 

@@ -3,7 +3,8 @@
 Interfaces (all relative to the node, e.g. ``/tocsd_planner/plan``):
 
 * service ``~/plan`` (tocsd_msgs/srv/PlanMotion) and action ``~/plan_motion``
-  (tocsd_msgs/action/PlanMotion, feedback = PlanProgress, cancel honoured between candidates);
+  (tocsd_msgs/action/PlanMotion, feedback = PlanProgress; a cancel interrupts the candidates still
+  solving and ends the goal as canceled with the best plan so far, recorded);
 * ``~/progress`` (PlanProgress after every evaluated candidate);
 * ``~/joint_trajectory``, ``~/base_trajectory``, ``~/contact_sequence`` (transient local, depth 1):
   the last plan that produced a trajectory.
@@ -17,6 +18,9 @@ One plan runs at a time, on an executor thread (MultiThreadedExecutor + reentran
 keeps answering parameters, cancels and other requests. A request arriving while busy is answered BUSY
 (``queue_policy: reject``) or waits its turn (``queue``, at most ``max_queue`` waiting, BUSY beyond).
 One worker pool lives as long as the node, so solvers built in the workers are reused between plans.
+SIGINT/SIGTERM stop the running plan the same way as a cancel, make queued requests give up, close the
+recording and the worker pool and exit 0 (``main``; see ``_StopSignal`` for why rclpy's handlers are not
+used). At start, ``.partial`` recordings left in the recording directory are reported.
 """
 from __future__ import annotations
 
@@ -253,13 +257,24 @@ class PlannerNode(Node):
             if not self._shutting_down():  # lost the race with the signal handler: fine, else a real error
                 raise
 
-    def shutdown(self) -> bool:
-        """Stop a running plan (its candidate is interrupted, queued requests give up), close the worker
-        pool. True if everything stopped in time."""
+    def request_stop(self) -> None:
+        """The running plan stops (its candidates are interrupted), queued requests give up."""
         self._stopping.set()
-        clean = self.slot.wait_idle(SHUTDOWN_GRACE_S)
+
+    def shutdown(self, spin: Callable[[float], None] | None = None) -> bool:
+        """Stop a running plan and the queue, let their answers go out (``spin`` keeps the executor
+        turning meanwhile), close the worker pool. True if everything stopped in time."""
+        self.request_stop()
+        deadline = time.monotonic() + SHUTDOWN_GRACE_S
+        while self.slot.busy and time.monotonic() < deadline:
+            spin(0.05) if spin is not None else time.sleep(0.05)
+        clean = not self.slot.busy
         if not clean:
             self.get_logger().warning("a plan is still running; closing the worker pool under it")
+        if spin is not None:  # the answers (cancelled goals and requests) are sent by the executor
+            end = time.monotonic() + 0.3
+            while time.monotonic() < end:
+                spin(0.05)
         self.pool.close()
         return self.slot.wait_idle(1.0) and clean
 
@@ -340,7 +355,14 @@ def main(argv: list[str] | None = None) -> int:
         if node is not None:
             if stop.event.is_set():
                 node.get_logger().info("signal received: stopping the running plan, the queue and the workers")
-            if not node.shutdown():
+            spin = (lambda t: executor.spin_once(timeout_sec=t)) if executor is not None and rclpy.ok() else None
+            try:
+                clean = node.shutdown(spin)
+            except Exception as exc:  # spinning a half-shut-down executor; the pool is what matters
+                node.get_logger().warning(f"while stopping: {type(exc).__name__}: {exc}")
+                node.pool.close()
+                clean = False
+            if not clean:
                 code = code or 1
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
