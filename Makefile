@@ -49,13 +49,14 @@ help:
 setup: $(STAMP_DEPS) $(STAMP_MSGS) $(STAMP_PKG) $(STAMP_CHROMIUM)
 	@echo "setup: $(VENV) is ready"
 
-# Headless Chromium loads the HTML animation in test/test_figures.py (the test skips without it).
+# Headless Chromium loads the HTML animation in test/test_figures.py (the test skips without it, and
+# .ci/run fails on any skip).
 # Not being able to install it (no root) only warns; the stamp is then not written, so setup retries.
 $(STAMP_CHROMIUM): | $(STAMP_VENV)
 	@if command -v chromium >/dev/null; then touch $@; \
 	elif [ "$$(id -u)" = 0 ] && apt-get update && apt-get install -y --no-install-recommends chromium; then \
 	  touch $@; \
-	else echo "setup: warning: chromium not installed (apt-get install chromium as root); HTML test skipped"; fi
+	else echo "setup: warning: chromium not installed (apt-get install chromium as root); the HTML test will be skipped and .ci/run fails on that skip"; fi
 
 $(STAMP_VENV):
 	$(PYTHON) -m venv $(VENV_ABS)
