@@ -224,6 +224,10 @@ def sequential(workdir: Path, env: dict[str, str], plans: int) -> dict:
     out.update(codes={c: codes.count(c) for c in set(codes)}, answered=len(codes), problems=problems,
                rss_mb_plan5=base / 1024, rss_mb_last=peaks[-1] / 1024, rss_mb_max=max(peaks) / 1024,
                rss_growth_pct_5_to_last=100.0 * (peaks[-1] - base) / base if base else float("nan"),
+               # The peak of one plan varies with its candidates; windows of five plans show the trend.
+               rss_mb_median_plans_5_9=statistics.median(peaks[4:9]) / 1024 if plans >= 9 else None,
+               rss_mb_median_last_5=statistics.median(peaks[-5:]) / 1024,
+               rss_mb_per_plan=[round(p / 1024, 1) for p in peaks],
                median_plan_s=statistics.median(seconds), first_plan_s=seconds[0],
                median_plan_s_after_first=statistics.median(seconds[1:]) if plans > 1 else seconds[0])
     return out
