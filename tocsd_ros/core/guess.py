@@ -5,8 +5,8 @@ walls or rails (measured on the chimney: Ipopt started at a primal infeasibility
 of its time in inertia corrections). Here each phase start gets a configuration from damped
 least-squares inverse kinematics (contact points on their targets, base near its straight-line
 reference, reference orientation and posture as weak tasks); nodes in between are interpolated on
-the configuration manifold, and velocities/accelerations follow by finite differences consistent with
-the semi-implicit Euler scheme of the transcription.
+the configuration manifold, and velocities/accelerations follow by a clamped cubic spline consistent with
+the first-order-hold integration rule of the transcription.
 """
 from __future__ import annotations
 
@@ -20,17 +20,17 @@ BASE_POSITION_WEIGHT = 0.3
 BASE_ROTATION_WEIGHT = 0.5
 POSTURE_WEIGHT = 0.05
 DAMPING = 1e-3
-IK_ITERATIONS = 30
+IK_ITERATIONS_PER_NODE = 10  # warm-started from the previous node
 
 
 def solve_ik(robot: RobotModel, q_init: np.ndarray, base_target: np.ndarray, base_rotation: np.ndarray,
-             targets: dict[int, np.ndarray]) -> np.ndarray:
+             targets: dict[int, np.ndarray], iterations: int = IK_ITERATIONS_PER_NODE) -> np.ndarray:
     """Configuration with end-effector ``i`` near ``targets[i]`` and the base near its targets."""
     model, data = robot.model, robot.model.createData()
     frame_ids = [model.getFrameId(f) for f in robot.contact_frames]
     nv, q = model.nv, q_init.copy()
     posture = robot.reference_q[7:]
-    for _ in range(IK_ITERATIONS):
+    for _ in range(iterations):
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
         rotation = pin.Quaternion(q[3:7]).toRotationMatrix()
@@ -56,39 +56,58 @@ def solve_ik(robot: RobotModel, q_init: np.ndarray, base_target: np.ndarray, bas
     return q
 
 
-def kinematic_guess(robot: RobotModel, q0: np.ndarray, times: np.ndarray, phase_start_nodes: list[int],
-                    base_line: np.ndarray, targets: np.ndarray, q_final: np.ndarray | None) -> np.ndarray:
-    """Configurations (K+1, nq) on the nodes.
+def kinematic_guess(robot: RobotModel, q0: np.ndarray, base_line: np.ndarray, node_targets: np.ndarray,
+                    q_final: np.ndarray | None) -> np.ndarray:
+    """Configurations (K+1, nq) on the nodes, each from IK started at the previous node's.
 
-    ``base_line`` (K+1, 3) is the base position reference per node, ``targets`` (n_phases, E, 3) the
-    contact point per phase and end-effector (NaN where free), ``q_final`` an imposed final
-    configuration (full-posture goals) or None.
+    ``base_line`` (K+1, 3) is the base position reference per node, ``node_targets`` (K+1, E, 3) the
+    point each end-effector should be at (NaN: no target), ``q_final`` an imposed final configuration
+    (full-posture goals) or None.
     """
     rotation = pin.Quaternion(q0[3:7]).toRotationMatrix()
-    keys: list[tuple[int, np.ndarray]] = [(0, q0)]
-    q = q0
-    for j, node in enumerate(phase_start_nodes):
-        if node == 0:
-            continue
-        wanted = {i: t for i, t in enumerate(targets[j]) if np.all(np.isfinite(t))}
-        q = solve_ik(robot, q, base_line[node], rotation, wanted)
-        keys.append((node, q))
-    last = len(times) - 1
-    keys.append((last, q_final if q_final is not None else q))
-    configurations = np.zeros((len(times), robot.model.nq))
-    for (k_a, q_a), (k_b, q_b) in zip(keys[:-1], keys[1:]):
-        for k in range(k_a, k_b + 1):
-            alpha = (times[k] - times[k_a]) / max(times[k_b] - times[k_a], 1e-12)
-            configurations[k] = pin.interpolate(robot.model, q_a, q_b, alpha)
+    configurations = np.zeros((len(base_line), robot.model.nq))
+    configurations[0] = q = q0
+    for k in range(1, len(base_line)):
+        wanted = {i: t for i, t in enumerate(node_targets[k]) if np.all(np.isfinite(t))}
+        configurations[k] = q = solve_ik(robot, q, base_line[k], rotation, wanted)
+    if q_final is not None:
+        configurations[-1] = q_final
     return configurations
 
 
-def finite_difference_motion(robot: RobotModel, configurations: np.ndarray,
-                             times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Velocities (K+1, nv) with q_{k+1} = q_k (+) v_{k+1} dt_k, zero at both ends, and accelerations (K, nv)."""
-    dt = np.diff(times)
-    v = np.zeros((len(times), robot.model.nv))
-    for k in range(1, len(times) - 1):
-        v[k] = pin.difference(robot.model, configurations[k - 1], configurations[k]) / dt[k - 1]
-    a = np.diff(v, axis=0) / dt[:, None]
-    return v, a
+def spline_motion(robot: RobotModel, configurations: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Velocities and accelerations (K+1, nv) on the nodes that reproduce the configurations exactly under
+    the transcription's first-order-hold rule (a clamped cubic spline: zero velocity at both ends):
+
+        h_k v_k + h_k^2 (a_k / 3 + a_{k+1} / 6) = q_{k+1} (-) q_k,    v_{k+1} - v_k = h_k (a_k + a_{k+1}) / 2.
+
+    An initial guess that satisfies the integration rows leaves Ipopt only the dynamics to fix."""
+    h = np.diff(times)
+    n_int = len(h)
+    increments = np.array([pin.difference(robot.model, configurations[k], configurations[k + 1])
+                           for k in range(n_int)])
+    # unknowns: v_1 .. v_{K-1}, then a_0 .. a_K
+    n_v = n_int - 1
+    system = np.zeros((2 * n_int, n_v + n_int + 1))
+    rhs = np.zeros((2 * n_int, increments.shape[1]))
+
+    def v_col(k: int) -> int | None:
+        return k - 1 if 0 < k < n_int else None
+
+    for k in range(n_int):
+        row = 2 * k
+        if v_col(k) is not None:
+            system[row, v_col(k)] = h[k]
+        system[row, n_v + k] = h[k] ** 2 / 3
+        system[row, n_v + k + 1] = h[k] ** 2 / 6
+        rhs[row] = increments[k]
+        row += 1
+        if v_col(k + 1) is not None:
+            system[row, v_col(k + 1)] = 1.0
+        if v_col(k) is not None:
+            system[row, v_col(k)] = -1.0
+        system[row, n_v + k] = system[row, n_v + k + 1] = -h[k] / 2
+    solution = np.linalg.solve(system, rhs)
+    v = np.zeros((n_int + 1, increments.shape[1]))
+    v[1:n_int] = solution[:n_v]
+    return v, solution[n_v:]

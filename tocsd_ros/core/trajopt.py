@@ -26,6 +26,7 @@ interval midpoints; a limb is not kept from the surface its end-effector touches
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass
 
@@ -35,7 +36,7 @@ import pinocchio as pin
 
 from .environment import Environment
 from .errors import ErrorCode, PlanningError
-from .guess import finite_difference_motion, kinematic_guess
+from .guess import kinematic_guess, spline_motion
 from .params import TaskGoal, TrajOptSettings
 from .result import SolveStats, Trajectory, TrajOptResult
 from .robot import RobotModel, load_robot
@@ -45,6 +46,8 @@ from .transcription import PARAMETERIZATIONS, BaseParameterization, Layout, Prob
 
 GUARD_MARGIN = 0.05  # m: a thin surface guards its patch plus this margin
 SURFACE_BLOCK = 4
+SWING_HEIGHT = 0.05  # m: apex of a swinging end-effector's arc in the initial guess
+POSTURE_TOLERANCE = 1e-4  # m: a final-posture contact point this close to where it must be is consistent
 INF = np.inf
 
 
@@ -110,7 +113,7 @@ HARD_MAX_ITER = 3000
 
 def solver_options(settings: TrajOptSettings) -> dict:
     """Ipopt options fixed when a solver is built (part of the cache key)."""
-    return {"print_level": 0, "sb": "yes", "linear_solver": settings.linear_solver,
+    return {"print_level": int(os.environ.get("TOCSD_IPOPT_PRINT", "0")), "sb": "yes", "linear_solver": settings.linear_solver,
             "hessian_approximation": "exact", "max_iter": HARD_MAX_ITER, "tol": 1e-6, "constr_viol_tol": 1e-7,
             "mu_strategy": settings.mu_strategy, "mu_init": settings.mu_init}
 
@@ -230,6 +233,8 @@ class CandidateNodes:
     displacement: np.ndarray  # goal displacement of the base
     home: np.ndarray  # (K+1, B, 3) body home points (reference posture along the base line)
     home_mid: np.ndarray  # (K, B, 3) the same at interval midpoints
+    initial_points: np.ndarray  # (E, 3) end-effector points at q0
+    final_points: np.ndarray  # (E, 3) the same at q0 moved by the goal displacement
 
     @property
     def in_contact(self) -> np.ndarray:
@@ -277,7 +282,11 @@ def candidate_nodes(robot: RobotModel, environment: Environment, goal: TaskGoal,
     fraction = times / times[-1]
     home = bodies0[None] + fraction[:, None, None] * displacement
     home_mid = bodies0[None] + (0.5 * (fraction[:-1] + fraction[1:]))[:, None, None] * displacement
-    return CandidateNodes(times, dt, interval_surface, node_surface, targets, q0, displacement, home, home_mid)
+    q_final = q0.copy()
+    q_final[0:3] += displacement
+    n_ee = len(robot.end_effectors)
+    return CandidateNodes(times, dt, interval_surface, node_surface, targets, q0, displacement, home, home_mid,
+                          bodies0[:n_ee], robot.body_positions(q_final)[:n_ee])
 
 
 def variable_bounds(robot: RobotModel, goal: TaskGoal, layout: Layout, base_par: BaseParameterization,
@@ -351,7 +360,28 @@ def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoa
     equal(rows["goal_position"])
     if goal.constrain_full_posture:
         equal(rows["goal_rotation"])
+        _drop_rows_implied_by_final_posture(environment, nodes, rows, lbg, ubg)
     return lbg, ubg
+
+
+def _drop_rows_implied_by_final_posture(environment: Environment, nodes: CandidateNodes, rows: dict[str, np.ndarray],
+                                        lbg: np.ndarray, ubg: np.ndarray) -> None:
+    """A full-posture goal fixes the last configuration, so the contact point of a stance that lasts to
+    the end is fixed too: where the goal already puts it on its surface (or, for a stance held from the
+    start, where it started), the stance's own row fixing that is redundant and would make the
+    constraint Jacobian rank-deficient. Dropped: the plane row at the stance's onset, or the last
+    interval's stick rows. An inconsistent goal keeps all rows (the candidate is then infeasible)."""
+    last = len(nodes.times) - 1
+    final_points = nodes.final_points
+    for i in np.nonzero(nodes.in_contact[last])[0]:
+        onset = int(np.nonzero(nodes.onset[:, i])[0].max())
+        if onset == 0:
+            if np.linalg.norm(final_points[i] - nodes.initial_points[i]) <= POSTURE_TOLERANCE:
+                lbg[rows["stick"][last - 1, i]], ubg[rows["stick"][last - 1, i]] = -INF, INF
+            continue
+        srf = environment.surfaces[nodes.node_surface[last, i]]
+        if abs(srf.local_coordinates(final_points[i])[2]) <= POSTURE_TOLERANCE:
+            lbg[rows["slot"][onset, i, 0]], ubg[rows["slot"][onset, i, 0]] = -INF, INF
 
 
 def _surface_values(surface) -> np.ndarray:
@@ -403,12 +433,33 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
         if goal.constrain_full_posture:
             q_final = nodes.q0.copy()
             q_final[0:3] += nodes.displacement
-        phase_starts = np.concatenate([[0], np.cumsum(shape.intervals_per_phase)[:-1]]).tolist()
         base_line = nodes.q0[0:3] + np.outer(nodes.times / nodes.times[-1], nodes.displacement)
-        configurations = kinematic_guess(robot, nodes.q0, nodes.times, phase_starts, base_line, nodes.targets,
-                                         q_final)
+        configurations = kinematic_guess(robot, nodes.q0, base_line, node_targets(environment, layout, nodes), q_final)
         args["x0"] = np.clip(initial_guess(environment, layout, base_par, robot, configurations, nodes), lbx, ubx)
     return {"args": args, "nodes": nodes}
+
+
+def node_targets(environment: Environment, layout: Layout, nodes: CandidateNodes) -> np.ndarray:
+    """(K+1, E, 3) where the initial guess puts each end-effector: on its stance's contact point, and on
+    an arc between the lift-off point and the next contact point while it swings (NaN: before its
+    first and after its last contact)."""
+    n_nodes, n_ee = nodes.node_surface.shape
+    out = np.full((n_nodes, n_ee, 3), np.nan)
+    phase = np.append(layout.interval_phase, layout.interval_phase[-1])
+    for i in range(n_ee):
+        stance = nodes.in_contact[:, i]
+        for k in np.nonzero(stance)[0]:
+            j = phase[k] if k < n_nodes - 1 and nodes.interval_surface[k, i] >= 0 else phase[k - 1]
+            out[k, i] = nodes.targets[j, i]
+        contact_nodes = np.nonzero(stance)[0]
+        for a, b in zip(contact_nodes[:-1], contact_nodes[1:]):
+            if b == a + 1:
+                continue
+            up = environment.surfaces[nodes.node_surface[b, i]].normal
+            for k in range(a + 1, b):
+                s = (nodes.times[k] - nodes.times[a]) / (nodes.times[b] - nodes.times[a])
+                out[k, i] = out[a, i] + s * (out[b, i] - out[a, i]) + SWING_HEIGHT * math.sin(math.pi * s) * up
+    return out
 
 
 def initial_guess(environment: Environment, layout: Layout, base_par: BaseParameterization, robot: RobotModel,
@@ -416,13 +467,13 @@ def initial_guess(environment: Environment, layout: Layout, base_par: BaseParame
     """Variables from guessed configurations; the weight is shared by the loaded contacts of each node,
     with enough normal force to sit inside each friction cone (walls carry weight by friction)."""
     x0 = np.zeros(layout.n_x)
-    velocity, acceleration = finite_difference_motion(robot, configurations, nodes.times)
+    velocity, acceleration = spline_motion(robot, configurations, nodes.times)
     for k, q in enumerate(configurations):
         rotation = pin.Quaternion(q[3:7]).toRotationMatrix()
         x0[layout.base[k]] = base_par.variables(rotation, q[0:3])
         x0[layout.joints[k]] = q[7:]
         x0[layout.velocity[k]] = velocity[k]
-    x0[layout.acceleration[:-1]] = acceleration
+    x0[layout.acceleration] = acceleration
     up = np.array([0.0, 0.0, 1.0])
     loaded = nodes.force_free
     for k in range(len(nodes.times)):
