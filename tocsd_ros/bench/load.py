@@ -264,11 +264,12 @@ def concurrent(workdir: Path, env: dict[str, str], policy: str, requests: int = 
     codes = [a.code.name for a in answers if a is not None]
     result = {"policy": policy, "max_queue": max_queue, "requests": requests, "answered": len(codes),
               "codes": {c: codes.count(c) for c in sorted(set(codes))}, "errors": errors, "wall_s": wall}
-    if policy == "reject":
-        result["expected"] = {"SUCCESS": 1, "BUSY": requests - 1}
-    else:
-        result["expected"] = {"SUCCESS": 1 + max_queue, "BUSY": requests - 1 - max_queue}
-    result["as_expected"] = result["codes"] == {k: v for k, v in result["expected"].items() if v}
+    # "planned" = SUCCESS or NO_FEASIBLE_PLAN: the verdict of a cheap plan is the core's business.
+    planned = sum(codes.count(c) for c in ("SUCCESS", "NO_FEASIBLE_PLAN"))
+    expected = 1 if policy == "reject" else min(requests, 1 + max_queue)
+    result["expected"] = {"planned": expected, "BUSY": requests - expected}
+    result["as_expected"] = (len(codes) == requests and planned == expected
+                             and codes.count("BUSY") == requests - expected)
     return result
 
 
