@@ -120,3 +120,32 @@ def test_smoke_run_writes_summary_and_resumes(tmp_path: Path) -> None:
 def test_unknown_set_is_rejected() -> None:
     with pytest.raises(SystemExit):
         bench_experiments(["--set", "nope"])
+
+
+COMMITTED = Path(__file__).resolve().parents[1] / "docs" / "results"
+# What every committed feasible plan must satisfy, at the nodes and integrated at 1 ms between them.
+NODE_LIMITS = {"max_base_wrench_residual": 1e-2, "max_contact_drift": 1e-4, "max_integration_residual": 1e-4,
+               "max_penetration": 0.01}
+CONTINUOUS_LIMITS = {"ct_max_stance_slip": 0.01, "ct_max_penetration": 0.01, "ct_max_node_defect": 0.01,
+                     "ct_base_force_residual_max": 0.1}
+
+
+def test_committed_runs_hold_between_the_nodes_and_regenerate_the_report(tmp_path: Path) -> None:
+    runs = sorted((COMMITTED / "runs").rglob("*.json"))
+    assert runs, "docs/results/runs holds the committed experiment runs"
+    failures = []
+    for path in runs:
+        summary = json.loads(path.read_text())
+        if not summary["feasible"]:
+            continue
+        check = summary["physics_check"]
+        assert check["ct_interpolation"] == "first_order_hold", path  # checked between the nodes
+        for limits in (NODE_LIMITS, CONTINUOUS_LIMITS):
+            failures += [f"{path.relative_to(COMMITTED)}: {k} = {check[k]:.4g} > {v}"
+                         for k, v in limits.items() if check[k] > v]
+    assert not failures, "\n".join(failures)
+    docs = tmp_path / "docs"
+    assert bench_report([str(COMMITTED / "runs"), "--docs", str(docs)]) == 0
+    committed = (COMMITTED / "README.md").read_text()
+    regenerated = (docs / "README.md").read_text()
+    assert regenerated.split("## Success rate", 1)[1] == committed.split("## Success rate", 1)[1]

@@ -130,12 +130,14 @@ def run_dir(results: Path, set_name: str, variant: str, seed: int) -> Path:
     return results / set_name / variant / f"seed_{seed}" if variant else results / set_name / f"seed_{seed}"
 
 
-def _search_overrides(variant: Variant, seed: int, workers: int | None) -> dict:
+def _search_overrides(variant: Variant, seed: int, workers: int | None, time_limit_s: float = 0.0) -> dict:
     overrides = {k: dict(v) for k, v in variant.overrides.items()}
     search = overrides.setdefault("search", {})
     search["seed"] = seed
     if workers is not None:
         search["workers"] = workers
+    if time_limit_s > 0:
+        search["time_limit"] = time_limit_s
     return overrides
 
 
@@ -149,13 +151,13 @@ def _write_json_atomic(path: Path, data: dict) -> None:
 
 
 def run_one(planner: Any, set_name: str, variant: Variant, seed: int, directory: Path, workers: int | None,
-            machine: dict, software: dict, on_progress: Any = None) -> dict:
+            machine: dict, software: dict, on_progress: Any = None, time_limit_s: float = 0.0) -> dict:
     """Plan one seed and write its summary.json and plan.mcap; returns the summary."""
     from ..core.params import scenario_to_dict
     from ..core.planner import request_for_scenario
     from ..io.recording import write_plan
 
-    request = request_for_scenario(variant.scenario, _search_overrides(variant, seed, workers))
+    request = request_for_scenario(variant.scenario, _search_overrides(variant, seed, workers, time_limit_s))
     reports: list = []
 
     def collect(report: Any) -> None:
@@ -185,6 +187,8 @@ def bench_experiments(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=10, help="seeds 1..R (default 10)")
     parser.add_argument("--results", default="results", help="output directory (default results/)")
     parser.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
+    parser.add_argument("--time-limit", type=float, default=0.0, dest="time_limit",
+                        help="seconds per plan (the search stops and reports the best plan); 0 = none")
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error("--seeds must be >= 1")
@@ -225,7 +229,7 @@ def bench_experiments(argv: Sequence[str] | None = None) -> int:
                 directory = run_dir(results, experiment.name, variant.name, seed)
                 try:
                     s = run_one(planner, experiment.name, variant, seed, directory, args.workers, machine,
-                                software, show)
+                                software, show, args.time_limit)
                 except PlanningError as exc:
                     failed_runs += 1
                     bar.console.log(f"{label}: [red]error[/] {exc}")

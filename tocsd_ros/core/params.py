@@ -76,6 +76,8 @@ class TrajOptSettings:
     weight_base_velocity: float = 1e-3
     # Penalises |a_{k+1} - a_k|^2 / h: smooth controls keep the dynamics residual small between nodes.
     weight_control_rate: float = 1e-4
+    # Penalises the speed of stance contact points at the nodes (m/s, squared): no sliding in between.
+    weight_stance_velocity: float = 1.0
     linear_solver: str = "mumps"
     mu_strategy: str = "adaptive"  # Ipopt barrier update: "adaptive" or "monotone"
     mu_init: float = 0.1

@@ -254,6 +254,13 @@ class CandidateNodes:
         return self.in_contact & ~carried
 
     @property
+    def lift_off(self) -> np.ndarray:
+        """(K+1, E): the last node of a stance that ends before the last node."""
+        out = np.zeros_like(self.in_contact)
+        out[1:-1] = self.sticking[:-1] & ~self.sticking[1:]
+        return out
+
+    @property
     def force_free(self) -> np.ndarray:
         """(K+1, E): nodes whose force may be non-zero: every adjacent interval is a stance."""
         stance = self.sticking
@@ -350,6 +357,12 @@ def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoa
         lbg[slot[1]], ubg[slot[1]] = -srf.half_length_u, srf.half_length_u
         lbg[slot[2]], ubg[slot[2]] = -srf.half_length_v, srf.half_length_v
         equal(rows["touchdown"][k, i])  # no impact: the point arrives at rest
+    # ... and leaves at rest: held at the nodes only, a point that lifts off with some speed slides out
+    # and back within the stance's last interval (measured: 1.1 cm on a handrail walk). The last node
+    # is at rest by its velocity bounds already.
+    lift_off = nodes.lift_off
+    for k, i in zip(*np.nonzero(lift_off)):
+        equal(rows["touchdown"][k, i])
     touching_node = nodes.node_surface[:, :, None] == np.arange(n_s)  # (K+1, E, S)
     for k in range(1, len(nodes.times)):
         active = _clearance_active(robot, environment, nodes.home[k], touching_node[k])
@@ -392,7 +405,7 @@ def _surface_values(surface) -> np.ndarray:
 
 def _slot_values(environment: Environment, s: int) -> np.ndarray:
     srf = environment.surfaces[s]
-    return np.concatenate([srf.origin, srf.normal, srf.axis_u, srf.axis_v, [srf.friction]])
+    return np.concatenate([srf.origin, srf.normal, srf.axis_u, srf.axis_v, [srf.friction, 0.0]])
 
 
 def parameters(environment: Environment, settings: TrajOptSettings, layout: Layout, shape: ProblemShape,
@@ -403,6 +416,7 @@ def parameters(environment: Environment, settings: TrajOptSettings, layout: Layo
     slot_values = np.array([_slot_values(environment, s) for s in range(len(environment.surfaces))])
     # inactive slots get a valid, unused geometry (surface 0)
     p[layout.p_slot] = slot_values[np.maximum(nodes.node_surface, 0)]
+    p[layout.p_slot[..., 13]] = nodes.in_contact
     surface_rows = np.array([_surface_values(s) for s in environment.surfaces])
     padding = np.tile(surface_rows[:1], (shape.n_surfaces - len(surface_rows), 1))
     p[layout.p_surface] = np.vstack([surface_rows, padding])
@@ -410,7 +424,8 @@ def parameters(environment: Environment, settings: TrajOptSettings, layout: Layo
     p[layout.p_goal] = np.concatenate([goal_position, nodes.initial_rotation.ravel(order="F")])
     p[layout.p_reference_joints] = nodes.q0[7:]
     p[layout.p_weights] = [settings.weight_acceleration, settings.weight_force, settings.weight_posture,
-                           settings.weight_base_velocity, settings.weight_control_rate]
+                           settings.weight_base_velocity, settings.weight_control_rate,
+                           settings.weight_stance_velocity]
     return p
 
 

@@ -26,8 +26,8 @@ not use get infinite bounds. Families:
 - ``base_wrench``, ``effort`` (node): inverse dynamics, floating-base rows = 0, joint rows within limits;
 - ``cone`` (node, per end-effector): normal force >= 0 and the 4-sided friction pyramid of its surface;
 - ``slot`` (node, per end-effector): height above the contact plane and in-patch coordinates;
-- ``touchdown`` (node, per end-effector): world velocity of the contact point (zero at contact onset:
-  no impact);
+- ``touchdown`` (node, per end-effector): world velocity of the contact point (zero where a contact
+  begins, so no impact, and where it ends, so the point does not slide within the last interval);
 - ``stick`` (interval, per end-effector): displacement of the contact point over the interval;
 - ``clearance`` (node) and ``clearance_mid`` (interval midpoint), per body and surface: distance of a
   body (end-effector point, radius 0, or collision sphere) from a surface minus its radius; a solid
@@ -36,7 +36,8 @@ not use get infinite bounds. Families:
 - ``goal_position``, ``goal_rotation`` (last node).
 
 Cost (documented regularisation): trapezoidal sum of ``h (w_a |a|^2 + w_f |F|^2 + w_q |qj - qj_ref|^2
-+ w_v |v|^2)`` plus ``w_j |a_{k+1} - a_k|^2 / h`` (smooth controls); the weights are parameters.
++ w_v |v|^2)`` plus ``w_j |a_{k+1} - a_k|^2 / h`` (smooth controls) and ``w_s h |dp/dt|^2`` over stance
+contact points (no sliding between the nodes); the weights are parameters.
 
 Derivatives are taken symbolically on ONE interval and on the last node (gradient, Jacobian,
 upper-triangular Hessian of the Lagrangian) and evaluated for all intervals with ``Function.map``; the
@@ -55,9 +56,9 @@ from . import lie
 from .dynamics import WholeBodyDynamics
 from .robot import RobotModel
 
-N_SLOT = 13  # contact slot parameters: origin 3, normal 3, axis_u 3, axis_v 3, friction 1
+N_SLOT = 14  # contact slot parameters: origin 3, normal 3, axis_u 3, axis_v 3, friction 1, in stance 1
 N_SURFACE = 13  # clearance parameters per surface: origin 3, normal 3, axis_u 3, half u, half v, thickness, solid
-N_WEIGHTS = 5  # acceleration, force, posture, velocity, control rate
+N_WEIGHTS = 6  # acceleration, force, posture, velocity, control rate, stance point velocity
 SDF_SMOOTHING = 1e-3  # m: rounding of the box distance (keeps it twice differentiable)
 
 
@@ -147,7 +148,7 @@ FAMILIES: tuple[ConstraintFamily, ...] = (
     ConstraintFamily("effort", "node", ("joints",), "joint effort limits"),
     ConstraintFamily("cone", "node", ("ee", 5), "friction pyramid / unilateral force"),
     ConstraintFamily("slot", "node", ("ee", 3), "contact point on its surface patch"),
-    ConstraintFamily("touchdown", "node", ("ee", 3), "contact point at rest when contact begins"),
+    ConstraintFamily("touchdown", "node", ("ee", 3), "contact point at rest when contact begins and ends"),
     ConstraintFamily("clearance", "node", ("body", "surface"), "body outside solids / above surfaces"),
     ConstraintFamily("stick", "interval", ("ee", 3), "stance contact point does not slide"),
     ConstraintFamily("clearance_mid", "interval", ("body", "surface"), "clearance at interval midpoints"),
@@ -256,7 +257,7 @@ class Layout:
     force: np.ndarray       # (K+1, E, 3)
     rows: dict[str, np.ndarray]
     p_dt: np.ndarray          # (n_phases,)
-    p_slot: np.ndarray        # (K+1, E, 13)
+    p_slot: np.ndarray        # (K+1, E, 14)
     p_surface: np.ndarray     # (S, 13)
     p_goal: np.ndarray        # (12,) position 3 + rotation 9 (column-major)
     p_reference_joints: np.ndarray  # (nj,)
@@ -328,11 +329,14 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
             cone += friction_pyramid(force[:, i], slots[3:6, i], slots[6:9, i], slots[9:12, i], slots[12, i])
             d = points[i] - slots[0:3, i]
             slot += [ca.dot(slots[3:6, i], d), ca.dot(slots[6:9, i], d), ca.dot(slots[9:12, i], d)]
+        point_velocities = contact_velocities(rotation, translation, joints, vel)
         rows = {"base_wrench": tau[0:6] / weight, "effort": tau[6:] / effort, "cone": ca.vertcat(*cone),
-                "slot": ca.vertcat(*slot),
-                "touchdown": ca.vec(contact_velocities(rotation, translation, joints, vel)),
+                "slot": ca.vertcat(*slot), "touchdown": ca.vec(point_velocities),
                 "clearance": clearance(points, surfaces)}
-        return rows, points
+        # Stance points are held at the nodes; what remains free is a velocity that flips sign from node
+        # to node (the point leaves and comes back within each interval): damped by this cost.
+        stance_speed = sum(slots[13, i] * ca.sumsqr(point_velocities[:, i]) for i in range(s.n_ee))
+        return rows, points, stance_speed
 
     w = s.node_width
     z = ca.SX.sym("z", 2 * w)
@@ -349,7 +353,7 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
 
     increment = h * vel + h * h * (acc / 3 + acc_n / 6)
     half_increment = h / 2 * vel + h * h * (5 * acc / 48 + acc_n / 48)  # q(t_k + h/2) under the same hold
-    rows, points = node_rows(y0, slot, surfaces)
+    rows, points, stance_speed = node_rows(y0, slot, surfaces)
     points_n = body_points(base_n, joints_n)
     rows["integration"] = ca.vertcat(base_par.integration_residual(base, base_n, increment[0:6]),
                                      joints_n - joints - increment[6:], vel_n - vel - h * (acc + acc_n) / 2)
@@ -362,7 +366,7 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
                 + weights[2] * ca.sumsqr(b_joints - q_ref) + weights[3] * ca.sumsqr(b_vel))
 
     cost = (h / 2 * (running(joints, vel, acc, force) + running(joints_n, vel_n, acc_n, force_n))
-            + weights[4] * ca.sumsqr(acc_n - acc) / h)
+            + weights[4] * ca.sumsqr(acc_n - acc) / h + weights[5] * h * stance_speed)
     stage_order = [f.name for f in FAMILIES if f.where != "last"]
     g = ca.vertcat(*[rows[name] for name in stage_order])
     stage = ca.Function("tocsd_stage", [z, ps], [cost, g], ["z", "ps"], ["f", "g"], {"cse": True})
@@ -373,7 +377,7 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     o = N_SLOT * s.n_ee
     surfaces_n = ca.reshape(pt[o:o + N_SURFACE * s.n_s], N_SURFACE, s.n_s); o += N_SURFACE * s.n_s
     goal = pt[o:o + 12]
-    last_rows, _ = node_rows(y_last, slot_n, surfaces_n)
+    last_rows, _, _ = node_rows(y_last, slot_n, surfaces_n)
     rotation_n, translation_n = base_par.pose(split_node(y_last)[0])
     last_rows["goal_position"] = translation_n - goal[0:3]
     last_rows["goal_rotation"] = lie.so3_log(ca.mtimes(ca.reshape(goal[3:12], 3, 3).T, rotation_n))

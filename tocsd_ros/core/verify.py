@@ -24,13 +24,15 @@ from .continuous import (DEFAULT_STEP_S, FIRST_ORDER_HOLD, ZERO_ORDER_HOLD, cont
                          external_forces, velocity_increment)
 from .environment import Environment
 from .result import PhysicsCheck, Trajectory
+from .transcription import friction_pyramid
 from .robot import RobotModel
 
 
 def _pyramid_violation(surface_normal: np.ndarray, axis_u: np.ndarray, axis_v: np.ndarray, mu: float,
                        force: np.ndarray) -> float:
-    fn, fu, fv = force @ surface_normal, force @ axis_u, force @ axis_v
-    return float(max(abs(fu) - mu * fn, abs(fv) - mu * fn, -fn))
+    """How far a force is outside the TO's pyramid (negative: its margin), from the transcription's rows."""
+    rows = friction_pyramid(force, surface_normal, axis_u, axis_v, mu)
+    return float(max(-rows[0], *rows[1:]))
 
 
 def integration_residual(model: pin.Model, trajectory: Trajectory, k: int) -> float:
@@ -63,7 +65,8 @@ def physics_check(robot: RobotModel, environment: Environment, trajectory: Traje
       intervals (negative = margin);
     - contact drift: max distance of a contact point from where it was when its contact with the same
       surface began;
-    - penetration: max depth below a surface the end-effector may touch and whose patch covers the point;
+    - penetration: max depth of a contact point in a solid, or below a thin surface it may touch whose
+      patch covers it, at the nodes;
     - integration: max ``integration_residual`` over the intervals;
     - ``ct_*``: ``continuous_check`` at ``step_s``.
 
@@ -113,12 +116,13 @@ def physics_check(robot: RobotModel, environment: Environment, trajectory: Traje
             drift = max(drift, float(np.linalg.norm(points[k, i] - start)))
 
     penetration = 0.0
-    for i, name in enumerate(names):
-        for s in environment.allowed_for(name):
-            srf = environment.surfaces[s]
-            for k in range(n_nodes):
-                if srf.covers(points[k, i], 0.0):
-                    penetration = max(penetration, -float(srf.local_coordinates(points[k, i])[2]))
+    for s, srf in enumerate(environment.surfaces):
+        # solids against every contact point, thin surfaces against the points allowed on them; a point
+        # is not checked against the surface it is in contact with (its stance is the drift above)
+        checked = np.array([srf.is_solid or srf.allows(n) for n in names])[None] & ~(
+            trajectory.contact & (trajectory.surface == s))
+        depth = np.where(checked, -srf.signed_distance(points), 0.0)
+        penetration = max(penetration, float(depth.max(initial=0.0)))
 
     return PhysicsCheck(max_base_wrench_residual=wrench_residual, worst_effort_ratio=effort_ratio,
                         worst_friction_violation=float(friction) if np.isfinite(friction) else 0.0,
