@@ -86,7 +86,8 @@ def test_friction_margins_only_in_contact(fixture):
     assert np.array_equal(np.isfinite(margins), trajectory.contact[:-1])
     k, e = 5, trajectory.end_effectors.index("right_foot")  # single support on the right foot, ground mu 0.8
     fx, fy, fz = trajectory.forces[k, e]
-    assert margins[k, e] == pytest.approx(0.8 * fz - math.hypot(fx, fy))
+    # the TO's 4-sided pyramid on the ground (axis_u = x): min(f_n, mu f_n - |f_x|, mu f_n - |f_y|)
+    assert margins[k, e] == pytest.approx(min(fz, 0.8 * fz - abs(fx), 0.8 * fz - abs(fy)))
     assert margins[k, e] > 100.0  # carrying the robot
 
 
