@@ -21,7 +21,8 @@ from tocsd_ros.core.verify import physics_check
 ITERATIONS = 200
 WALK = (0.3, 0.0, 0.0)
 TANGENT = TrajOptSettings(parameterization="tangent")
-QUATERNION = TrajOptSettings(parameterization="quaternion")
+# The baseline runs interpreted: compiling its derivatives once more would cost a fresh machine minutes.
+QUATERNION = TrajOptSettings(parameterization="quaternion", compile_derivatives=False)
 
 
 @pytest.fixture(scope="module")

@@ -15,6 +15,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import casadi as ca
@@ -35,23 +36,36 @@ def compiler_available() -> bool:
 
 
 def compile_functions(functions: dict[str, ca.Function]) -> dict[str, ca.Function]:
-    """The same functions, loaded from a compiled library (built on first use on this machine)."""
+    """The same functions, loaded from compiled libraries (built on first use on this machine).
+
+    Each function gets its own library, and the missing ones compile in parallel (one gcc per core):
+    the Hessian alone is about half of the generated code."""
     if not compiler_available():
         return functions
+    libraries = {key: _library_for(fn) for key, fn in functions.items()}
+    missing = [(source, library) for source, library in libraries.values() if not library.exists()]
+    if missing:
+        with ThreadPoolExecutor(max_workers=max(1, min(len(missing), os.cpu_count() or 1))) as pool:
+            list(pool.map(lambda job: _compile_once(*job), missing))
+    return {key: ca.external(fn.name(), str(libraries[key][1])) for key, fn in functions.items()}
+
+
+def _library_for(fn: ca.Function) -> tuple[bytes, Path]:
+    """Generated C of one function and the cache path of its library (keyed by the source's hash)."""
     with tempfile.TemporaryDirectory() as tmp:
         generator = ca.CodeGenerator("tocsd_interval.c", {"with_header": False})
-        for fn in functions.values():
-            generator.add(fn)
+        generator.add(fn)
         generator.generate(tmp + os.sep)
         source = Path(tmp, "tocsd_interval.c").read_bytes()
     digest = hashlib.sha256(source + " ".join(COMPILE_FLAGS).encode()).hexdigest()[:20]
-    library = cache_dir() / f"tocsd_{digest}.so"
-    if not library.exists():
-        with open(cache_dir() / f"tocsd_{digest}.lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)  # another worker may be compiling the same source
-            if not library.exists():
-                _compile(source, library)
-    return {key: ca.external(fn.name(), str(library)) for key, fn in functions.items()}
+    return source, cache_dir() / f"tocsd_{digest}.so"
+
+
+def _compile_once(source: bytes, library: Path) -> None:
+    with open(library.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # another worker may be compiling the same source
+        if not library.exists():
+            _compile(source, library)
 
 
 def _compile(source: bytes, library: Path) -> None:
