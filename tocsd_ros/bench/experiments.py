@@ -155,7 +155,7 @@ def run_one(planner: Any, set_name: str, variant: Variant, seed: int, directory:
     """Plan one seed and write its summary.json and plan.mcap; returns the summary."""
     from ..core.params import scenario_to_dict
     from ..core.planner import request_for_scenario
-    from ..io.recording import write_plan
+    from ..ros.recorder import write_plan
 
     request = request_for_scenario(variant.scenario, _search_overrides(variant, seed, workers, time_limit_s))
     reports: list = []

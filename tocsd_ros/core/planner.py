@@ -23,7 +23,7 @@ from .params import Scenario, SearchSettings, TaskGoal, TrajOptSettings, load_sc
 from .result import PhysicsCheck, TrajOptResult, Trajectory
 from .robot import load_robot
 from .schedule import ContactSchedule, decode_member, phase_from_dict, schedule_to_dicts
-from .trajopt import solve_schedule
+from .trajopt import interrupt_running_solves, solve_schedule
 from .verify import physics_check
 from .workers import CandidateExecutor, EvalFailure, add_interrupt_hook, make_executor
 
@@ -60,18 +60,7 @@ def evaluate_candidate(payload: CandidatePayload) -> TrajOptResult:
                           stop_when_feasible=payload.stop_when_feasible, time_limit_s=payload.time_limit_s)
 
 
-def _interrupt_solves() -> None:
-    """Worker-side interrupt hook (cancel / time limit): the running Ipopt solve stops at its next iterate
-    and returns its least-violated one, through the iteration callback's wall-clock deadline."""
-    from . import trajopt
-
-    for built in list(getattr(trajopt, "_CACHE", {}).values()):
-        monitor = getattr(built, "monitor", None)
-        if monitor is not None:
-            monitor.deadline = float("-inf")
-
-
-add_interrupt_hook(_interrupt_solves)
+add_interrupt_hook(interrupt_running_solves)
 
 
 @dataclass

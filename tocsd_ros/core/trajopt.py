@@ -111,6 +111,13 @@ class IterateMonitor(ca.Callback):
 HARD_MAX_ITER = 3000
 
 
+def interrupt_running_solves() -> None:
+    """Worker-side interrupt (cancel / time limit): a running Ipopt solve stops at its next iterate and
+    returns its least-violated one, through the iteration callback's wall-clock deadline."""
+    for built in list(_CACHE.values()):
+        built.monitor.deadline = float("-inf")
+
+
 def solver_options(settings: TrajOptSettings) -> dict:
     """Ipopt options fixed when a solver is built (part of the cache key)."""
     return {"print_level": int(os.environ.get("TOCSD_IPOPT_PRINT", "0")), "sb": "yes", "linear_solver": settings.linear_solver,

@@ -197,11 +197,3 @@ def load_plan_environment(path: str | os.PathLike) -> Environment | None:
     """The environment the plan was made in, as recorded (None for recordings that carry none)."""
     return environment_from_result_json(_plan_result_text(path))
 
-
-def write_plan(*args: Any, **kwargs: Any) -> Path:
-    """Deprecated location, kept for ``bench/experiments.py``: use ``tocsd_ros.ros.recorder.write_plan``.
-
-    The import is done at call time so that this module itself depends on nothing in ``tocsd_ros.ros``."""
-    import importlib
-
-    return importlib.import_module("tocsd_ros.ros.recorder").write_plan(*args, **kwargs)
