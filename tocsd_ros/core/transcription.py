@@ -74,8 +74,12 @@ class BaseParameterization:
         """(R, p) of the free-flyer from its variables."""
         raise NotImplementedError
 
+    def integrate(self, base: ca.SX, increment: ca.SX) -> ca.SX:
+        """Base variables of ``base (+) increment`` (body-frame twist increment, 6)."""
+        raise NotImplementedError
+
     def integration_residual(self, base: ca.SX, base_next: ca.SX, increment: ca.SX) -> ca.SX:
-        """Residual of ``base_next = base (+) increment`` (body-frame twist increment, 6)."""
+        """Residual of ``base_next = base (+) increment`` (zero when satisfied)."""
         raise NotImplementedError
 
     def variables(self, rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
@@ -92,6 +96,9 @@ class TangentBase(BaseParameterization):
 
     def pose(self, base: ca.SX) -> tuple[ca.SX, ca.SX]:
         return lie.se3_exp(base)
+
+    def integrate(self, base: ca.SX, increment: ca.SX) -> ca.SX:
+        return lie.se3_log(*lie.se3_compose(lie.se3_exp(base), lie.se3_exp(increment)))
 
     def integration_residual(self, base: ca.SX, base_next: ca.SX, increment: ca.SX) -> ca.SX:
         predicted = lie.se3_compose(lie.se3_exp(base), lie.se3_exp(increment))
@@ -113,11 +120,13 @@ class QuaternionBase(BaseParameterization):
     def pose(self, base: ca.SX) -> tuple[ca.SX, ca.SX]:
         return lie.quat_to_rotation(base[3:7]), base[0:3]
 
-    def integration_residual(self, base: ca.SX, base_next: ca.SX, increment: ca.SX) -> ca.SX:
+    def integrate(self, base: ca.SX, increment: ca.SX) -> ca.SX:
         rotation = lie.quat_to_rotation(base[3:7])
-        position_residual = base_next[0:3] - (base[0:3] + ca.mtimes(rotation, increment[0:3]))
         quat = lie.quat_integrate(base[3:7], increment[3:6], 1.0)
-        return ca.vertcat(position_residual, base_next[3:7] - quat / ca.norm_2(quat))
+        return ca.vertcat(base[0:3] + ca.mtimes(rotation, increment[0:3]), quat / ca.norm_2(quat))
+
+    def integration_residual(self, base: ca.SX, base_next: ca.SX, increment: ca.SX) -> ca.SX:
+        return base_next - self.integrate(base, increment)
 
     def variables(self, rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
         return np.concatenate([position, lie.rotation_to_quat(rotation)])
@@ -358,7 +367,7 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     rows["integration"] = ca.vertcat(base_par.integration_residual(base, base_n, increment[0:6]),
                                      joints_n - joints - increment[6:], vel_n - vel - h * (acc + acc_n) / 2)
     rows["stick"] = ca.vertcat(*[points_n[i] - points[i] for i in range(s.n_ee)])
-    base_mid = _integrated_base(base_par, base, half_increment[0:6])
+    base_mid = base_par.integrate(base, half_increment[0:6])
     rows["clearance_mid"] = clearance(body_points(base_mid, joints + half_increment[6:]), surfaces)
 
     def running(b_joints: ca.SX, b_vel: ca.SX, b_acc: ca.SX, b_force: ca.SX) -> ca.SX:
@@ -385,15 +394,6 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     g_last = ca.vertcat(*[last_rows[name] for name in last_order])
     terminal = ca.Function("tocsd_terminal", [y_last, pt], [g_last], ["y", "pt"], ["g"], {"cse": True})
     return stage, terminal
-
-
-def _integrated_base(base_par: BaseParameterization, base: ca.SX, increment: ca.SX) -> ca.SX:
-    """Base variables of ``base (+) increment`` (used for the interval midpoint)."""
-    if base_par.name == "tangent":
-        return lie.se3_log(*lie.se3_compose(lie.se3_exp(base), lie.se3_exp(increment)))
-    rotation = lie.quat_to_rotation(base[3:7])
-    quat = lie.quat_integrate(base[3:7], increment[3:6], 1.0)
-    return ca.vertcat(base[0:3] + ca.mtimes(rotation, increment[0:3]), quat / ca.norm_2(quat))
 
 
 def derivative_functions(stage: ca.Function, terminal: ca.Function) -> tuple[dict[str, ca.Function], dict]:
