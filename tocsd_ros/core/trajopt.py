@@ -34,7 +34,7 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from .environment import Environment
+from .environment import Environment, Surface
 from .errors import ErrorCode, PlanningError
 from .guess import kinematic_guess, spline_motion
 from .params import TaskGoal, TrajOptSettings
@@ -120,8 +120,9 @@ def interrupt_running_solves() -> None:
 
 def solver_options(settings: TrajOptSettings) -> dict:
     """Ipopt options fixed when a solver is built (part of the cache key)."""
-    return {"print_level": int(os.environ.get("TOCSD_IPOPT_PRINT", "0")), "sb": "yes", "linear_solver": settings.linear_solver,
-            "hessian_approximation": "exact", "max_iter": HARD_MAX_ITER, "tol": 1e-6, "constr_viol_tol": 1e-7,
+    # TOCSD_IPOPT_PRINT=5 shows the iteration log (diagnosing a slow candidate)
+    return {"print_level": int(os.environ.get("TOCSD_IPOPT_PRINT", "0")), "sb": "yes",
+            "linear_solver": settings.linear_solver, "hessian_approximation": "exact", "max_iter": HARD_MAX_ITER, "tol": 1e-6, "constr_viol_tol": 1e-7,
             "mu_strategy": settings.mu_strategy, "mu_init": settings.mu_init}
 
 
@@ -404,7 +405,7 @@ def _drop_rows_implied_by_final_posture(environment: Environment, nodes: Candida
             lbg[rows["slot"][onset, i, 0]], ubg[rows["slot"][onset, i, 0]] = -INF, INF
 
 
-def _surface_values(surface) -> np.ndarray:
+def _surface_values(surface: Surface) -> np.ndarray:
     return np.concatenate([surface.origin, surface.normal, surface.axis_u,
                            [surface.half_length_u, surface.half_length_v, surface.thickness,
                             1.0 if surface.is_solid else 0.0]])
