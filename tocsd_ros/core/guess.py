@@ -2,11 +2,11 @@
 
 A guess with every limb in the reference posture is far from feasible when the contacts are on
 walls or rails (measured on the chimney: Ipopt started at a primal infeasibility of 22 and spent most
-of its time in inertia corrections). Here each phase start gets a configuration from damped
-least-squares inverse kinematics (contact points on their targets, base near its straight-line
-reference, reference orientation and posture as weak tasks); nodes in between are interpolated on
-the configuration manifold, and velocities/accelerations follow by a clamped cubic spline consistent with
-the first-order-hold integration rule of the transcription.
+of its time in inertia corrections). Here every node gets a configuration from damped
+least-squares inverse kinematics started at the previous node's (contact points on their targets,
+base near its straight-line reference, reference orientation and posture as weak tasks), and
+velocities/accelerations follow by a clamped cubic spline consistent with the first-order-hold
+integration rule of the transcription.
 """
 from __future__ import annotations
 

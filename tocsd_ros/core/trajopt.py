@@ -122,7 +122,8 @@ def solver_options(settings: TrajOptSettings) -> dict:
     """Ipopt options fixed when a solver is built (part of the cache key)."""
     # TOCSD_IPOPT_PRINT=5 shows the iteration log (diagnosing a slow candidate)
     return {"print_level": int(os.environ.get("TOCSD_IPOPT_PRINT", "0")), "sb": "yes",
-            "linear_solver": settings.linear_solver, "hessian_approximation": "exact", "max_iter": HARD_MAX_ITER, "tol": 1e-6, "constr_viol_tol": 1e-7,
+            "linear_solver": settings.linear_solver, "hessian_approximation": "exact", "max_iter": HARD_MAX_ITER,
+            "tol": 1e-6, "constr_viol_tol": 1e-7,
             "mu_strategy": settings.mu_strategy, "mu_init": settings.mu_init}
 
 
