@@ -78,6 +78,11 @@ class TrajOptSettings:
     weight_control_rate: float = 1e-4
     # Penalises the speed of stance contact points at the nodes (m/s, squared): no sliding in between.
     weight_stance_velocity: float = 1.0
+    # |floating-base force and moment| / (m g) allowed at interval midpoints. A band, not zero: an exact
+    # midpoint row is the average of its two node rows up to O(h^2), and that near-dependent Jacobian
+    # kept Ipopt at 1e5 regularisation (a feasible handrail gait stayed 1 682 violations away after 150
+    # iterations). 0.08 held the 1 ms residual to 0.071 m g on that gait (37 iterations).
+    midpoint_wrench_band: float = 0.08
     linear_solver: str = "mumps"
     mu_strategy: str = "adaptive"  # Ipopt barrier update: "adaptive" or "monotone"
     mu_init: float = 0.1
@@ -169,6 +174,9 @@ def validate_trajopt(t: TrajOptSettings) -> None:
     for name in ("polish_time_limit_s", "candidate_time_limit_s"):
         if _finite(getattr(t, name), name) <= 0:
             raise PlanningError(ErrorCode.INVALID_REQUEST, f"{name} must be > 0 s")
+    if not 0 < _finite(t.midpoint_wrench_band, "midpoint_wrench_band") <= 1:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"midpoint_wrench_band = {t.midpoint_wrench_band}; allowed "
+                            "(0, 1] (m g; 0 would make the midpoint rows nearly dependent on the node rows)")
     if _finite(t.fixed_phase_dt, "fixed_phase_dt") <= 0:
         raise PlanningError(ErrorCode.INVALID_REQUEST, "fixed_phase_dt must be > 0")
 

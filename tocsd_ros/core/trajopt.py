@@ -339,7 +339,7 @@ def _clearance_active(robot: RobotModel, environment: Environment, home: np.ndar
 
 
 def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoal, layout: Layout,
-                      nodes: CandidateNodes) -> tuple[np.ndarray, np.ndarray]:
+                      nodes: CandidateNodes, midpoint_wrench_band: float) -> tuple[np.ndarray, np.ndarray]:
     """Which rows a candidate uses (the others get infinite bounds) and their bounds, family by family."""
     rows = layout.rows
     lbg, ubg = np.full(layout.n_g, -INF), np.full(layout.n_g, INF)
@@ -350,6 +350,9 @@ def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoa
 
     equal(rows["integration"])
     equal(rows["base_wrench"])
+    lbg[rows["base_wrench_mid"]], ubg[rows["base_wrench_mid"]] = -midpoint_wrench_band, midpoint_wrench_band
+    speed_limited = np.isfinite(robot.v_limit[6:])
+    lbg[rows["velocity_mid"][:, speed_limited]], ubg[rows["velocity_mid"][:, speed_limited]] = -1.0, 1.0
     limited = np.isfinite(robot.effort_limit[6:])
     lbg[rows["effort"][:, limited]], ubg[rows["effort"][:, limited]] = -1.0, 1.0
     cone = rows["cone"][nodes.force_free]  # (n_active, 5)
@@ -445,7 +448,7 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
     base_par = PARAMETERIZATIONS[shape.parameterization]
     nodes = candidate_nodes(robot, environment, goal, schedule, layout, shape)
     lbx, ubx = variable_bounds(robot, goal, layout, base_par, nodes)
-    lbg, ubg = constraint_bounds(robot, environment, goal, layout, nodes)
+    lbg, ubg = constraint_bounds(robot, environment, goal, layout, nodes, settings.midpoint_wrench_band)
     args = {"p": parameters(environment, settings, layout, shape, nodes), "lbx": lbx, "ubx": ubx,
             "lbg": lbg, "ubg": ubg}
     if warm_start is not None and warm_start.get("x") is not None and len(warm_start["x"]) == layout.n_x:

@@ -29,6 +29,10 @@ not use get infinite bounds. Families:
 - ``touchdown`` (node, per end-effector): world velocity of the contact point (zero where a contact
   begins, so no impact, and where it ends, so the point does not slide within the last interval);
 - ``stick`` (interval, per end-effector): displacement of the contact point over the interval;
+- ``base_wrench_mid``, ``velocity_mid`` (interval): the floating-base rows of inverse dynamics (held
+  within a small band, ``TrajOptSettings.midpoint_wrench_band``), and the joint velocities against
+  their limits, at the interval midpoint (state, acceleration and forces of the hold there): dynamics
+  held at the nodes alone miss by about 0.1 m g in between;
 - ``clearance`` (node) and ``clearance_mid`` (interval midpoint), per body and surface: distance of a
   body (end-effector point, radius 0, or collision sphere) from a surface minus its radius; a solid
   surface (thickness > 0) is a box and the distance is its (smoothed) signed distance, a thin one is its
@@ -161,6 +165,8 @@ FAMILIES: tuple[ConstraintFamily, ...] = (
     ConstraintFamily("clearance", "node", ("body", "surface"), "body outside solids / above surfaces"),
     ConstraintFamily("stick", "interval", ("ee", 3), "stance contact point does not slide"),
     ConstraintFamily("clearance_mid", "interval", ("body", "surface"), "clearance at interval midpoints"),
+    ConstraintFamily("base_wrench_mid", "interval", (6,), "floating-base dynamics at interval midpoints"),
+    ConstraintFamily("velocity_mid", "interval", ("joints",), "joint velocity limits at interval midpoints"),
     ConstraintFamily("goal_position", "last", (3,), "base reaches the goal"),
     ConstraintFamily("goal_rotation", "last", (3,), "final orientation"),
 )
@@ -311,6 +317,7 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     radii = [0.0] * s.n_ee + [sp.radius for sp in robot.collision_spheres]
     weight = robot.mass * robot.gravity
     effort = np.where(np.isfinite(robot.effort_limit[6:]), robot.effort_limit[6:], 1.0)
+    joint_speed = np.where(np.isfinite(robot.v_limit[6:]), robot.v_limit[6:], 1.0)
 
     def split_node(y: ca.SX) -> tuple[ca.SX, ...]:
         """base, joints, velocity, acceleration, forces (3 x E)."""
@@ -367,8 +374,14 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     rows["integration"] = ca.vertcat(base_par.integration_residual(base, base_n, increment[0:6]),
                                      joints_n - joints - increment[6:], vel_n - vel - h * (acc + acc_n) / 2)
     rows["stick"] = ca.vertcat(*[points_n[i] - points[i] for i in range(s.n_ee)])
-    base_mid = base_par.integrate(base, half_increment[0:6])
-    rows["clearance_mid"] = clearance(body_points(base_mid, joints + half_increment[6:]), surfaces)
+    base_mid, joints_mid = base_par.integrate(base, half_increment[0:6]), joints + half_increment[6:]
+    rows["clearance_mid"] = clearance(body_points(base_mid, joints_mid), surfaces)
+    vel_mid = vel + h * (3 * acc + acc_n) / 8
+    rotation_mid, translation_mid = base_par.pose(base_mid)
+    tau_mid = rnea(rotation_mid, translation_mid, joints_mid, vel_mid, (acc + acc_n) / 2,
+                   (force + force_n) / 2 * weight)
+    rows["base_wrench_mid"] = tau_mid[0:6] / weight
+    rows["velocity_mid"] = vel_mid[6:] / joint_speed
 
     def running(b_joints: ca.SX, b_vel: ca.SX, b_acc: ca.SX, b_force: ca.SX) -> ca.SX:
         return (weights[0] * ca.sumsqr(b_acc) + weights[1] * ca.sumsqr(b_force)
@@ -396,13 +409,20 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     return stage, terminal
 
 
-def derivative_functions(stage: ca.Function, terminal: ca.Function) -> tuple[dict[str, ca.Function], dict]:
+def derivative_functions(stage: ca.Function, terminal: ca.Function, node_rows: np.ndarray
+                         ) -> tuple[dict[str, ca.Function], dict]:
     """Per-interval value, gradient, Jacobian and triu Hessian functions (nonzeros as column vectors),
-    and the sparsity patterns those nonzeros belong to."""
+    and the sparsity patterns those nonzeros belong to.
+
+    The stage Hessian comes in two parts, the cost with the node families' rows (``node_rows``, a mask
+    over the stage rows) and the interval families' rows: two libraries of about equal size that
+    compile in parallel (one would hold the critical path of a fresh machine's build)."""
     z, ps = stage.sx_in()
     f, g = stage(z, ps)
     lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
-    hess = ca.triu(ca.hessian(lam_f * f + ca.dot(lam_g, g), z)[0])
+    node_idx, interval_idx = np.nonzero(node_rows)[0].tolist(), np.nonzero(~node_rows)[0].tolist()
+    hess_node = ca.triu(ca.hessian(lam_f * f + ca.dot(lam_g[node_idx], g[node_idx]), z)[0])
+    hess_interval = ca.triu(ca.hessian(ca.dot(lam_g[interval_idx], g[interval_idx]), z)[0])
     jac = ca.jacobian(g, z)
     y_last, pt = terminal.sx_in()
     g_last = terminal(y_last, pt)
@@ -414,12 +434,15 @@ def derivative_functions(stage: ca.Function, terminal: ca.Function) -> tuple[dic
         "stage_fg": ca.Function("tocsd_stage_fg", [z, ps], [f, g], opts),
         "stage_grad": ca.Function("tocsd_stage_grad", [z, ps], [ca.gradient(f, z)], opts),
         "stage_jac": ca.Function("tocsd_stage_jac", [z, ps], [g, jac.nz[:]], opts),
-        "stage_hess": ca.Function("tocsd_stage_hess", [z, ps, lam_f, lam_g], [hess.nz[:]], opts),
+        "stage_hess_node": ca.Function("tocsd_stage_hess_node", [z, ps, lam_f, lam_g], [hess_node.nz[:]], opts),
+        "stage_hess_interval": ca.Function("tocsd_stage_hess_interval", [z, ps, lam_g], [hess_interval.nz[:]],
+                                           opts),
         "terminal_g": ca.Function("tocsd_terminal_g", [y_last, pt], [g_last], opts),
         "terminal_jac": ca.Function("tocsd_terminal_jac", [y_last, pt], [jac_last.nz[:]], opts),
         "terminal_hess": ca.Function("tocsd_terminal_hess", [y_last, pt, lam_last], [hess_last.nz[:]], opts),
     }
-    patterns = {"jac": jac.sparsity(), "hess": hess.sparsity(), "jac_last": jac_last.sparsity(),
+    patterns = {"jac": jac.sparsity(), "hess_node": hess_node.sparsity(), "hess_interval": hess_interval.sparsity(),
+                "jac_last": jac_last.sparsity(),
                 "hess_last": hess_last.sparsity()}
     return functions, patterns
 
@@ -443,6 +466,12 @@ def _assemble(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndarray,
         summing = ca.DM(ca.Sparsity.triplet(len(unique), len(keys), inverse.tolist(), list(range(len(keys)))), 1.0)
         values = ca.mtimes(summing, nonzeros)
     return ca.MX(pattern, values)
+
+
+def _stage_node_rows(s: Sizes) -> np.ndarray:
+    """Mask over one stage's rows: True for the rows of node families (they depend on x_k, u_k only)."""
+    return np.concatenate([np.full(int(np.prod(s.rows_of(f))), f.where == "node")
+                           for f in FAMILIES if f.where != "last"])
 
 
 def _row_layout(s: Sizes, n_int: int) -> tuple[dict[str, np.ndarray], int, int]:
@@ -477,7 +506,7 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, compiler: Compiler | None 
     base_par = PARAMETERIZATIONS[shape.parameterization]
     s = sizes_for(robot, shape)
     stage, terminal = interval_functions(robot, s, base_par)
-    interpreted, patterns = derivative_functions(stage, terminal)
+    interpreted, patterns = derivative_functions(stage, terminal, _stage_node_rows(s))
     # Only derivatives are compiled: CasADi differentiates the plain f and g once more (multipliers
     # at the end of a solve), which a compiled function cannot do.
     functions = interpreted if compiler is None else compiler(
@@ -529,13 +558,17 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, compiler: Compiler | None 
                       ca.vertcat(ca.vec(jac_nz), functions["terminal_jac"](y_last, pt)))
 
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_g)
-    hess_nz = functions["stage_hess"].map(n_int)(z_all, ps_all, lam_f, ca.reshape(lam_g[0:t0], per_stage, n_int))
-    hr, hc = _triplets(patterns["hess"])
+    lam_stages = ca.reshape(lam_g[0:t0], per_stage, n_int)
+    hess_node_nz = functions["stage_hess_node"].map(n_int)(z_all, ps_all, lam_f, lam_stages)
+    hess_interval_nz = functions["stage_hess_interval"].map(n_int)(z_all, ps_all, lam_stages)
+    nr, nc = _triplets(patterns["hess_node"])
+    ir, ic = _triplets(patterns["hess_interval"])
     er, ec = _triplets(patterns["hess_last"])
-    hess_rows = np.concatenate([z_index[:, hr].ravel(), node_off[n_int] + er])
-    hess_cols = np.concatenate([z_index[:, hc].ravel(), node_off[n_int] + ec])
+    hess_rows = np.concatenate([z_index[:, nr].ravel(), z_index[:, ir].ravel(), node_off[n_int] + er])
+    hess_cols = np.concatenate([z_index[:, nc].ravel(), z_index[:, ic].ravel(), node_off[n_int] + ec])
     hess = _assemble(n_x, n_x, hess_rows, hess_cols,
-                     ca.vertcat(ca.vec(hess_nz), functions["terminal_hess"](y_last, pt, lam_g[t0:])))
+                     ca.vertcat(ca.vec(hess_node_nz), ca.vec(hess_interval_nz),
+                                functions["terminal_hess"](y_last, pt, lam_g[t0:])))
 
     derivatives = {
         "grad_f": ca.Function("grad_f", [x, p], [f, grad_f], ["x", "p"], ["f", "grad_f_x"]),

@@ -1,0 +1,47 @@
+"""The NLP's hand-assembled derivatives (per-interval functions gathered into global sparse matrices)
+equal CasADi's own derivatives of the assembled constraints and Lagrangian, on a small Talos problem at
+a random point: any row, column or Hessian part assembled in the wrong place shows up here."""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from tocsd_ros.core.robot import load_robot
+from tocsd_ros.core.transcription import FAMILIES, ProblemShape, build_nlp
+
+
+@pytest.fixture(scope="module")
+def problem():
+    robot = load_robot("talos")
+    nlp, derivatives, layout = build_nlp(robot, ProblemShape("talos", "tangent", (1, 2), 4))
+    return nlp, derivatives, layout
+
+
+def test_every_family_has_rows_where_it_says(problem) -> None:
+    _, _, layout = problem
+    n_intervals = 3
+    for family in FAMILIES:
+        rows = layout.rows[family.name]
+        expected = {"interval": n_intervals, "node": n_intervals + 1}.get(family.where)
+        if expected is not None:
+            assert rows.shape[0] == expected, family.name
+    every = np.concatenate([layout.rows[f.name].ravel() for f in FAMILIES])
+    assert np.array_equal(np.sort(every), np.arange(layout.n_g))  # each row owned by exactly one family
+
+
+def test_assembled_jacobian_and_hessian_match_casadi(problem) -> None:
+    nlp, derivatives, layout = problem
+    rng = np.random.default_rng(7)
+    x_value = 0.1 * rng.standard_normal(layout.n_x)
+    p_value = rng.uniform(0.2, 1.0, layout.n_p)
+    lam_g_value = rng.standard_normal(layout.n_g)
+    x, p = nlp["x"], nlp["p"]
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", layout.n_g)
+    reference = ca.Function("reference", [x, p, lam_f, lam_g], [
+        ca.jacobian(nlp["g"], x), ca.triu(ca.hessian(lam_f * nlp["f"] + ca.dot(lam_g, nlp["g"]), x)[0])])
+    jac_expected, hess_expected = (np.asarray(ca.densify(m)) for m in reference(x_value, p_value, 0.7, lam_g_value))
+    _, jac = derivatives["jac_g"](x_value, p_value)
+    hess = derivatives["hess_lag"](x_value, p_value, 0.7, lam_g_value)
+    np.testing.assert_allclose(np.asarray(ca.densify(jac)), jac_expected, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(np.asarray(ca.densify(hess)), hess_expected, rtol=1e-7, atol=1e-7)
