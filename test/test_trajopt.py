@@ -49,10 +49,12 @@ CT_SLIP_M = 0.01
 CT_PENETRATION_M = 0.01
 CT_NODE_DEFECT_M = 0.01
 CT_BASE_FORCE_MG = 0.1
+# Joint speeds are bounded at the nodes and interval midpoints; the quadratic between them may peak a
+# little above (never more than this).
+CT_JOINT_VELOCITY_RATIO = 1.05
 
 
-def assert_physical(check: PhysicsCheck, robot: RobotModel, integration_tolerance: float = 1e-6,
-                    slip_m: float = CT_SLIP_M, base_force_mg: float = CT_BASE_FORCE_MG) -> None:
+def assert_physical(check: PhysicsCheck, robot: RobotModel, integration_tolerance: float = 1e-6) -> None:
     weight = robot.mass * robot.gravity
     assert check.max_base_wrench_residual < 1e-3, check
     assert check.worst_effort_ratio <= 1 + 1e-6, check
@@ -62,11 +64,12 @@ def assert_physical(check: PhysicsCheck, robot: RobotModel, integration_toleranc
     assert check.max_integration_residual < integration_tolerance, check
     # between the nodes, integrated at 1 ms under the plan's own first-order hold
     assert check.ct_interpolation == "first_order_hold" and check.ct_step_s <= 1e-3, check
-    assert check.ct_max_stance_slip <= slip_m, check
+    assert check.ct_max_stance_slip <= CT_SLIP_M, check
     assert check.ct_max_penetration <= CT_PENETRATION_M, check
     assert check.ct_max_node_defect <= CT_NODE_DEFECT_M, check
-    assert check.ct_base_force_residual_max <= base_force_mg, check
+    assert check.ct_base_force_residual_max <= CT_BASE_FORCE_MG, check
     assert check.ct_max_touchdown_speed < 1e-3, check  # contacts begin at rest: no impact
+    assert check.ct_worst_joint_velocity_ratio <= CT_JOINT_VELOCITY_RATIO, check
 
 
 # --- violation counter ------------------------------------------------------------------------------
@@ -162,9 +165,8 @@ def test_handrail_walk_holds_between_the_nodes(robot: RobotModel) -> None:
     assert tr.q[-1, 0] == pytest.approx(tr.q[0, 0] + 3.0, abs=1e-4)
     rails = [tr.surface_names.index(n) for n in ("left_rail", "right_rail")]
     assert set(np.unique(tr.surface[:, 2:][tr.contact[:, 2:]])) <= set(rails)
-    # Issue 10 asks for <= 0.1 m g between the nodes; this plan measures 0.110 m g (6 intervals a 0.5 s
-    # phase), the rest of its limits hold. The looser bound here is that measured miss, not a target.
-    assert_physical(physics_check(robot, env, tr), robot, base_force_mg=0.15)
+    # measured: 0.071 m g between the nodes (midpoint band 0.08 m g), joint speeds at 0.99 of their limits
+    assert_physical(physics_check(robot, env, tr), robot)
 
 
 def test_physics_check_detects_wrong_forces(walk_tangent: TrajOptResult, robot: RobotModel, flat) -> None:

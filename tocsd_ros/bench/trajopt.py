@@ -3,8 +3,9 @@
 Per (scenario, parameterisation, linear solver) the solver is built once (first solve), then the same
 candidate is solved again ``--repeats`` times on the reused solver, cold-started, with the scenario's
 iteration budget; the record holds the build time, the medians of the reused solves, the plan's
-continuous-time check and the process's peak RSS. Records of one run are side by side on the same
-machine state. One human-readable line per record, then the records as a JSON list on the last line.
+continuous-time check, the process's resident memory after the solves and its peak (the build's).
+Records of one run are side by side on the same machine state. One human-readable line per record,
+then the records as a JSON list on the last line.
 """
 from __future__ import annotations
 
@@ -82,7 +83,14 @@ def bench_record(scenario_name: str, parameterization: str, repeats: int, linear
             "ct_max_stance_slip": check.ct_max_stance_slip, "ct_max_penetration": check.ct_max_penetration,
             "ct_base_force_residual_max": check.ct_base_force_residual_max,
             "ct_max_node_defect": check.ct_max_node_defect,
+            "rss_after_solves_mb": current_rss_mb(),
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def current_rss_mb() -> float:
+    """Resident memory now (a worker's steady state between candidates; the peak is the build's)."""
+    with open("/proc/self/statm") as statm:
+        return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
 
 
 def _format(r: dict) -> str:
@@ -91,7 +99,7 @@ def _format(r: dict) -> str:
             f"solve {r['solve_time_s']:6.2f} s  it {r['iterations']:>4g}  {r['ms_per_iteration']:6.1f} ms/it  "
             f"eval {100 * r['function_eval_fraction']:4.1f} %  violations {r['violations']} ({r['status']})  "
             f"slip {100 * r['ct_max_stance_slip']:.2f} cm  base force {r['ct_base_force_residual_max']:.3f} m g  "
-            f"peak RSS {r['peak_rss_mb']:.0f} MB")
+            f"RSS {r['rss_after_solves_mb']:.0f} MB (peak {r['peak_rss_mb']:.0f} MB)")
 
 
 def _list(text: str, allowed: Sequence[str], what: str) -> list[str]:

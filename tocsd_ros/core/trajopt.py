@@ -25,6 +25,8 @@ interval midpoints; a limb is not kept from the surface its end-effector touches
 """
 from __future__ import annotations
 
+import ctypes
+import gc
 import math
 import os
 import time
@@ -153,7 +155,19 @@ def get_problem(robot: RobotModel, shape: ProblemShape, settings: TrajOptSetting
     solver = ca.nlpsol("trajopt", "ipopt", nlp, options)
     built = BuiltProblem(layout, solver, monitor, time.perf_counter() - start)
     _CACHE[key] = built
+    release_freed_memory()
     return built
+
+
+def release_freed_memory() -> None:
+    """Hand memory freed by the build back to the OS: the symbolic derivatives (about 0.5 GB for Talos)
+    are garbage once compiled, but glibc keeps freed heap pages, so a worker would hold them for good
+    (measured: 728 MB RSS after a handrail build, 172 MB after the trim)."""
+    gc.collect()
+    try:
+        ctypes.CDLL(None).malloc_trim(0)
+    except (AttributeError, OSError):  # not glibc: nothing to trim with
+        pass
 
 
 def intervals_for(schedule: ContactSchedule, settings: TrajOptSettings) -> tuple[int, ...]:
