@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import Any, Mapping
 
 import numpy as np
 import pinocchio as pin
@@ -215,6 +216,17 @@ def _touchdown_speed(node_speeds: np.ndarray, trajectory: Trajectory) -> float:
 
 def _max_and_p95(values: np.ndarray) -> tuple[float, float]:
     return float(values.max()), float(np.percentile(values, 95))
+
+
+# (ct_* value, TrajOptSettings attribute of its limit): what a plan must meet between its nodes to be
+# feasible.
+CONTINUOUS_LIMITS = (("ct_max_stance_slip", "limit_stance_slip_m"), ("ct_max_penetration", "limit_penetration_m"),
+                     ("ct_max_node_defect", "limit_node_defect_m"), ("ct_base_force_residual_max", "limit_base_force_mg"))
+
+
+def exceeded_limits(values: Mapping[str, Any], limits: Any) -> list[str]:
+    """The ``ct_*`` values above their limit; ``limits`` has the attributes named in CONTINUOUS_LIMITS."""
+    return [value for value, limit in CONTINUOUS_LIMITS if values[value] > getattr(limits, limit)]
 
 
 def continuous_check(robot: RobotModel, environment: Environment, trajectory: Trajectory,

@@ -83,6 +83,12 @@ class TrajOptSettings:
     # kept Ipopt at 1e5 regularisation (a feasible handrail gait stayed 1 682 violations away after 150
     # iterations). 0.08 held the 1 ms residual to 0.071 m g on that gait (37 iterations).
     midpoint_wrench_band: float = 0.08
+    # A candidate counts as feasible only if its motion also holds between the nodes (integrated at 1 ms,
+    # core/continuous.py): stance slip, penetration and node defect (m), base force residual (m g).
+    limit_stance_slip_m: float = 0.01
+    limit_penetration_m: float = 0.01
+    limit_node_defect_m: float = 0.01
+    limit_base_force_mg: float = 0.1
     linear_solver: str = "mumps"
     mu_strategy: str = "adaptive"  # Ipopt barrier update: "adaptive" or "monotone"
     mu_init: float = 0.1
@@ -177,6 +183,9 @@ def validate_trajopt(t: TrajOptSettings) -> None:
     if not 0 < _finite(t.midpoint_wrench_band, "midpoint_wrench_band") <= 1:
         raise PlanningError(ErrorCode.INVALID_REQUEST, f"midpoint_wrench_band = {t.midpoint_wrench_band}; allowed "
                             "(0, 1] (m g; 0 would make the midpoint rows nearly dependent on the node rows)")
+    for name in ("limit_stance_slip_m", "limit_penetration_m", "limit_node_defect_m", "limit_base_force_mg"):
+        if _finite(getattr(t, name), name) <= 0:
+            raise PlanningError(ErrorCode.INVALID_REQUEST, f"{name} must be > 0")
     if _finite(t.fixed_phase_dt, "fixed_phase_dt") <= 0:
         raise PlanningError(ErrorCode.INVALID_REQUEST, "fixed_phase_dt must be > 0")
 

@@ -26,6 +26,7 @@ interval midpoints; a limb is not kept from the surface its end-effector touches
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import gc
 import math
 import os
@@ -44,6 +45,7 @@ from .result import SolveStats, Trajectory, TrajOptResult
 from .robot import RobotModel, load_robot
 from .schedule import ContactSchedule
 from .codegen import compile_functions
+from .continuous import continuous_check, exceeded_limits
 from .transcription import PARAMETERIZATIONS, BaseParameterization, Layout, ProblemShape, build_nlp
 
 GUARD_MARGIN = 0.05  # m: a thin surface guards its patch plus this margin
@@ -601,8 +603,31 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
                              variables=layout.n_x, constraints=layout.n_g, nodes=shape.n_intervals + 1)
     trajectory = extract_trajectory(robot, environment, schedule, layout, PARAMETERIZATIONS[shape.parameterization],
                                     x, g, setup["nodes"])
-    return TrajOptResult(violations=violations, fitness=penalty * violations,
-                         violated_groups=_violated_groups(layout, g_mask, x_mask), stats=solve_stats,
-                         trajectory=trajectory,
-                         warm_start={"x": x, "lam_x": lam_x, "lam_g": lam_g})
+    groups = _violated_groups(layout, g_mask, x_mask)
+    warm = {"x": x, "lam_x": lam_x, "lam_g": lam_g}
+    if violations == 0:
+        exceeded = exceeded_limits(continuous_check(robot, environment, trajectory), settings)
+        if exceeded:  # feasible at the nodes only: not a motion a controller could follow
+            groups, violations = {"continuous_time": len(exceeded)}, len(exceeded)
+            left = budget - solve_stats.iterations
+            if stop_when_feasible and left > 0:
+                # The first feasible iterate is barely so; optimising on from it smooths the motion.
+                return _optimise_on(environment, goal, schedule, settings, robot_name, left, warm, penalty,
+                                    None if time_limit_s is None else time_limit_s - solve_time, solve_stats)
+    return TrajOptResult(violations=violations, fitness=penalty * violations, violated_groups=groups,
+                         stats=solve_stats, trajectory=trajectory, warm_start=warm)
+
+
+def _optimise_on(environment: Environment, goal: TaskGoal, schedule: ContactSchedule, settings: TrajOptSettings,
+                 robot_name: str, budget: int, warm_start: dict, penalty: float, time_limit_s: float | None,
+                 before: SolveStats) -> TrajOptResult:
+    """Continue a candidate from its iterate without stopping at feasibility; stats cover both solves."""
+    result = solve_schedule(environment, goal, schedule, settings, robot_name, budget, warm_start, penalty,
+                            stop_when_feasible=False,
+                            time_limit_s=None if time_limit_s is None else max(time_limit_s, 1.0))
+    stats = dataclasses.replace(result.stats, iterations=before.iterations + result.stats.iterations,
+                                build_time_s=before.build_time_s, setup_time_s=before.setup_time_s,
+                                solve_time_s=before.solve_time_s + result.stats.solve_time_s,
+                                function_eval_time_s=before.function_eval_time_s + result.stats.function_eval_time_s)
+    return dataclasses.replace(result, stats=stats)
 
