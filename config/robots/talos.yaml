@@ -1,15 +1,16 @@
 # Talos (PAL Robotics) from example-robot-data. Paths are relative to the example-robot-data
-# share directory, which is searched for at run time (see tocsd_ros/core/robot.py).
+# share directory, which is searched for at run time (see tocsd_ros/core/robot.py; format: README "Robots").
 name: talos
 urdf: robots/talos_data/robots/talos_reduced.urdf
 srdf: robots/talos_data/srdf/talos.srdf
 reference_posture: half_sitting
-# Order matters: end-effector i is bit i of a contact code.
+# Order matters: end-effector i is bit i of a contact code. surface_kinds: the kinds of surface
+# (config/environments: kind) each may touch when a surface does not list end-effectors itself.
 end_effectors:
-  - {name: left_foot, frame: left_sole_link}
-  - {name: right_foot, frame: right_sole_link}
-  - {name: left_hand, frame: gripper_left_base_link}
-  - {name: right_hand, frame: gripper_right_base_link}
+  - {name: left_foot, frame: left_sole_link, contact: point, surface_kinds: [ground, wall]}
+  - {name: right_foot, frame: right_sole_link, contact: point, surface_kinds: [ground, wall]}
+  - {name: left_hand, frame: gripper_left_base_link, contact: point, surface_kinds: [rail, wall]}
+  - {name: right_hand, frame: gripper_right_base_link, contact: point, surface_kinds: [rail, wall]}
 # Spheres kept out of solids at the nodes and between them (frame origin + offset in the frame).
 # A sphere of an end-effector's limb may touch the surface that end-effector is in contact with.
 collision_spheres:
@@ -19,3 +20,4 @@ collision_spheres:
   - {name: right_ankle, frame: leg_right_6_link, radius: 0.07, end_effector: right_foot}
   - {name: left_fingers, frame: gripper_left_inner_double_link, radius: 0.05, end_effector: left_hand}
   - {name: right_fingers, frame: gripper_right_inner_double_link, radius: 0.05, end_effector: right_hand}
+meshes: visual

@@ -4,21 +4,27 @@ A surface is a rectangle in a plane: ``origin`` is its centre, ``normal`` points
 ``axis_u`` is an in-plane direction and ``axis_v = normal x axis_u``; the patch spans
 ``+-half_length_u`` along ``axis_u`` and ``+-half_length_v`` along ``axis_v``. ``friction`` is the
 Coulomb coefficient; ``allowed_end_effectors`` restricts which end-effectors may touch it (empty = all).
+``kind`` (e.g. ``ground``, ``rail``, ``wall``) names what the surface is, independently of any robot: a
+surface with a kind and no ``allowed_end_effectors`` admits the end-effectors whose robot description
+lists that kind in ``surface_kinds`` (resolved when the environment is made for a robot); if none does,
+the surface is an obstacle only (``touchable`` false). This is what makes one preset usable by robots
+whose end-effectors have different names.
 ``thickness`` > 0 makes the surface a solid: the patch extruded by that depth against its normal (a
 rail, a box top, a wall slab), which no end-effector point or collision sphere may enter. With
 ``thickness`` 0 the surface keeps half-space semantics: nothing goes below it where its patch covers.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Iterable, Sequence
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 import yaml
 
 from .errors import ErrorCode, PlanningError
-from .robot import config_dir
+from .robot import config_dir, default_robot, robot_surface_kinds
 
 UNIT_TOLERANCE = 1e-6  # how far from 1 a "unit" normal and 0 an in-plane axis may be
 MAX_SURFACES = 32  # each surface adds constraints per node and end-effector: keep the NLP bounded
@@ -35,6 +41,8 @@ class Surface:
     friction: float
     allowed_end_effectors: tuple[str, ...] = ()
     thickness: float = 0.0
+    kind: str = ""
+    touchable: bool = True  # false: no end-effector may touch it (a kind no end-effector of the robot uses)
 
     @property
     def is_solid(self) -> bool:
@@ -45,7 +53,7 @@ class Surface:
         return np.cross(self.normal, self.axis_u)
 
     def allows(self, end_effector: str) -> bool:
-        return not self.allowed_end_effectors or end_effector in self.allowed_end_effectors
+        return self.touchable and (not self.allowed_end_effectors or end_effector in self.allowed_end_effectors)
 
     def local_coordinates(self, point: np.ndarray) -> np.ndarray:
         """(u, v, height above the plane) of a world point."""
@@ -123,7 +131,8 @@ def _vector(value: object, what: str) -> np.ndarray:
 def make_surface(name: str, origin: Sequence[float], normal: Sequence[float], axis_u: Sequence[float],
                  half_length_u: float, half_length_v: float, friction: float,
                  allowed_end_effectors: Iterable[str] = (),
-                 known_end_effectors: Sequence[str] | None = None, thickness: float = 0.0) -> Surface:
+                 known_end_effectors: Sequence[str] | None = None, thickness: float = 0.0,
+                 kind: str = "", touchable: bool = True) -> Surface:
     """Build a validated surface; every error names the surface, the field, the value and what is allowed."""
     where = f"surface {name!r}"
     if not name:
@@ -156,6 +165,9 @@ def make_surface(name: str, origin: Sequence[float], normal: Sequence[float], ax
         raise PlanningError(ErrorCode.INVALID_REQUEST,
                             f"{where}: thickness = {thickness!r}; it must be a finite number >= 0 (metres; "
                             "0 = half-space, > 0 = solid extruded against the normal)")
+    if not isinstance(kind, str):
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"{where}: kind = {kind!r}; it must be a string "
+                            "(e.g. 'ground', 'rail', 'wall'; '' = none)")
     allowed = tuple(allowed_end_effectors)
     if known_end_effectors is not None:
         unknown = [e for e in allowed if e not in known_end_effectors]
@@ -163,25 +175,38 @@ def make_surface(name: str, origin: Sequence[float], normal: Sequence[float], ax
             raise PlanningError(ErrorCode.INVALID_REQUEST,
                                 f"{where}: unknown end-effectors {unknown}; allowed: {list(known_end_effectors)}")
     return Surface(name, origin_v, normal_v, axis_v, float(half_length_u), float(half_length_v),
-                   float(friction), allowed, float(thickness))
+                   float(friction), allowed, float(thickness), kind, bool(touchable))
 
 
 def surface_from_dict(spec: dict, known_end_effectors: Sequence[str] | None = None) -> Surface:
     return make_surface(spec.get("name", ""), spec.get("origin"), spec.get("normal"), spec.get("axis_u"),
                         spec.get("half_length_u"), spec.get("half_length_v"), spec.get("friction"),
-                        spec.get("allowed_end_effectors", ()), known_end_effectors, spec.get("thickness", 0.0))
+                        spec.get("allowed_end_effectors", ()), known_end_effectors, spec.get("thickness", 0.0),
+                        spec.get("kind", ""), spec.get("touchable", True))
 
 
 def surface_to_dict(s: Surface) -> dict:
     return {"name": s.name, "origin": s.origin.tolist(), "normal": s.normal.tolist(),
             "axis_u": s.axis_u.tolist(), "half_length_u": s.half_length_u, "half_length_v": s.half_length_v,
             "friction": s.friction, "allowed_end_effectors": list(s.allowed_end_effectors),
-            "thickness": s.thickness}
+            "thickness": s.thickness, "kind": s.kind, "touchable": s.touchable}
+
+
+def resolve_kinds(surface: Surface, surface_kinds: Mapping[str, Sequence[str]]) -> Surface:
+    """A kind-labelled surface without explicit end-effectors, restricted to those whose kinds include it."""
+    if not surface.kind or surface.allowed_end_effectors:
+        return surface
+    users = tuple(name for name, kinds in surface_kinds.items() if surface.kind in kinds)
+    return dataclasses.replace(surface, allowed_end_effectors=users, touchable=bool(users))
 
 
 def make_environment(preset: str, extra_surfaces: Sequence[Surface] = (),
-                     known_end_effectors: Sequence[str] | None = None) -> Environment:
-    """A preset (or "" for custom) plus extra surfaces; names must be unique, at least one surface."""
+                     known_end_effectors: Sequence[str] | None = None,
+                     surface_kinds: Mapping[str, Sequence[str]] | None = None) -> Environment:
+    """A preset (or "" for custom) plus extra surfaces; names must be unique, at least one surface.
+
+    ``surface_kinds`` (end-effector name -> kinds it may touch; default: the default robot's description)
+    resolves surfaces given by kind, see ``resolve_kinds``."""
     surfaces: list[Surface] = []
     if preset:
         path = config_dir() / "environments" / f"{preset}.yaml"
@@ -208,4 +233,5 @@ def make_environment(preset: str, extra_surfaces: Sequence[Surface] = (),
             if unknown:
                 raise PlanningError(ErrorCode.INVALID_REQUEST, f"surface {s.name!r}: unknown end-effectors "
                                     f"{unknown}; allowed: {list(known_end_effectors)}")
-    return Environment(preset, tuple(surfaces))
+    kinds = surface_kinds if surface_kinds is not None else robot_surface_kinds(default_robot())
+    return Environment(preset, tuple(resolve_kinds(s, kinds) for s in surfaces))

@@ -1,11 +1,23 @@
 """Robot model: a Pinocchio model plus the planner's view of it, loaded from YAML in ``config/robots``.
 
-A robot description names its URDF/SRDF (relative to the example-robot-data share directory, found
-at run time), the reference posture, and the end-effectors in a fixed order: end-effector ``i`` is bit
-``i`` of a contact code, and its name is what requests use.
+A robot description (one file per robot, ``config/robots/<name>.yaml``; see README "Robots") names:
+
+- ``urdf`` and optionally ``srdf``, relative to the example-robot-data share directory (found at run time);
+- ``reference_posture``: an SRDF group state by name, or ``{base: [x, y, z, qx, qy, qz, qw], joints:
+  {name: angle}}`` (unlisted joints at 0) for robots whose SRDF has none;
+- ``end_effectors`` in a fixed order: end-effector ``i`` is bit ``i`` of a contact code, its name is what
+  requests and scenarios use. Each has a contact ``frame`` (an existing one, or a new one placed at
+  ``offset`` in the ``parent`` frame when the URDF has no frame at the contact point), a ``contact`` type
+  and the ``surface_kinds`` it may touch by default (a surface with a ``kind`` and no explicit
+  ``allowed_end_effectors`` admits the end-effectors listing that kind);
+- ``limits``: optional overrides of the URDF's ``effort``, ``velocity`` and ``position`` limits, by joint
+  name pattern (for URDFs that carry placeholders);
+- ``collision_spheres`` kept out of solids, and ``meshes`` (``visual`` or ``collision``): the URDF
+  geometry drawn by the figures and the animation.
 """
 from __future__ import annotations
 
+import fnmatch
 import functools
 import glob
 import os
@@ -13,6 +25,7 @@ import site
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Mapping
 
 import numpy as np
 import pinocchio as pin
@@ -21,6 +34,9 @@ import yaml
 from .errors import ErrorCode, PlanningError
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
+CONTACT_TYPES = ("point",)  # a 3D force at the frame origin (paper Sec. III-B); no contact moment
+MESH_SOURCES = ("visual", "collision")
+LIMIT_KINDS = ("effort", "velocity", "position")
 
 
 def config_dir() -> Path:
@@ -35,11 +51,19 @@ def config_dir() -> Path:
     return Path(str(resources.files("tocsd_ros"))) / "config"
 
 
+def default_robot() -> str:
+    """The robot used when none is named: ``default_robot`` of ``config/planner.yaml`` (one place)."""
+    spec = yaml.safe_load((config_dir() / "planner.yaml").read_text())
+    return str(spec["tocsd_planner"]["ros__parameters"]["default_robot"])
+
+
 @dataclass(frozen=True)
 class EndEffector:
     name: str
     frame: str
     bit: int
+    contact: str = "point"
+    surface_kinds: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -71,11 +95,12 @@ def _robot_data_roots() -> list[Path]:
     return [r for r in roots if r.is_dir()]
 
 
-def find_robot_file(relative: str) -> Path:
+def find_robot_file(relative: str) -> tuple[Path, Path]:
+    """(file, the example-robot-data root holding it) of a path relative to that root."""
     for root in _robot_data_roots():
         candidate = root / relative
         if candidate.is_file():
-            return candidate
+            return candidate, root
     raise PlanningError(
         ErrorCode.INTERNAL_ERROR,
         f"robot file {relative!r} not found in any example-robot-data install "
@@ -87,18 +112,36 @@ def known_robots() -> list[str]:
     return sorted(p.stem for p in (config_dir() / "robots").glob("*.yaml"))
 
 
+@functools.lru_cache(maxsize=16)
+def robot_description(name: str) -> dict:
+    """The parsed ``config/robots/<name>.yaml`` (no model loaded); UNKNOWN_ROBOT lists the known ones."""
+    path = config_dir() / "robots" / f"{name}.yaml"
+    if not name or not path.is_file():
+        raise PlanningError(ErrorCode.UNKNOWN_ROBOT, f"unknown robot {name!r}; known robots: {known_robots()}")
+    return yaml.safe_load(path.read_text())
+
+
+def robot_surface_kinds(name: str) -> dict[str, tuple[str, ...]]:
+    """Per end-effector of robot ``name``, the surface kinds it may touch by default (from its YAML only)."""
+    return {ee["name"]: tuple(ee.get("surface_kinds", ())) for ee in robot_description(name)["end_effectors"]}
+
+
 class RobotModel:
     """A floating-base robot: Pinocchio model, reference posture, end-effectors, sanitised limits."""
 
     def __init__(self, name: str, model: pin.Model, reference_q: np.ndarray,
                  end_effectors: list[EndEffector], urdf_path: Path,
-                 collision_spheres: tuple[CollisionSphere, ...] = ()) -> None:
+                 collision_spheres: tuple[CollisionSphere, ...] = (), data_root: Path | None = None,
+                 mesh_source: str = "visual") -> None:
         self.name = name
         self.collision_spheres = collision_spheres
         self.model = model
         self.reference_q = reference_q
         self.end_effectors = end_effectors
         self.urdf_path = urdf_path
+        # Mesh URIs are package://example-robot-data/...: the root's parent resolves them.
+        self.data_root = data_root if data_root is not None else urdf_path.parents[3]
+        self.mesh_source = mesh_source
         self.mass = float(pin.computeTotalMass(model))
         self.joint_names = [model.names[j] for j in range(2, model.njoints)]
         # Pinocchio stores the free-flyer's unbounded limits as +-DBL_MAX; make them explicit infinities.
@@ -119,6 +162,11 @@ class RobotModel:
     @property
     def contact_frames(self) -> list[str]:
         return [e.frame for e in self.end_effectors]
+
+    @property
+    def surface_kinds(self) -> dict[str, tuple[str, ...]]:
+        """Per end-effector name, the surface kinds it may touch by default."""
+        return {e.name: e.surface_kinds for e in self.end_effectors}
 
     def end_effector(self, name: str) -> EndEffector:
         for ee in self.end_effectors:
@@ -160,36 +208,138 @@ class RobotModel:
         return [data.oMf[self.model.getFrameId(e.frame)].copy() for e in self.end_effectors]
 
 
-@functools.lru_cache(maxsize=8)
-def load_robot(name: str = "talos") -> RobotModel:
-    """Load ``config/robots/<name>.yaml``. Cached: a worker process loads each robot once."""
-    path = config_dir() / "robots" / f"{name}.yaml"
-    if not name or not path.is_file():
-        raise PlanningError(ErrorCode.UNKNOWN_ROBOT, f"unknown robot {name!r}; known robots: {known_robots()}")
-    spec = yaml.safe_load(path.read_text())
-    urdf = find_robot_file(spec["urdf"])
-    model = pin.buildModelFromUrdf(str(urdf), pin.JointModelFreeFlyer())
-    pin.loadReferenceConfigurations(model, str(find_robot_file(spec["srdf"])), False)
-    posture = spec["reference_posture"]
+def _bad(robot: str, message: str) -> PlanningError:
+    # A broken description is the installation's fault, not the request's.
+    return PlanningError(ErrorCode.INTERNAL_ERROR, f"robot {robot!r}: {message}")
+
+
+def _vector(robot: str, value: Any, size: int, what: str) -> np.ndarray:
     try:
-        reference_q = np.array(model.referenceConfigurations[posture])
-    except (KeyError, IndexError) as exc:
-        raise PlanningError(ErrorCode.INTERNAL_ERROR, f"robot {name!r}: SRDF has no posture {posture!r}") from exc
-    end_effectors = []
-    for bit, ee in enumerate(spec["end_effectors"]):
-        if not model.existFrame(ee["frame"]):
-            raise PlanningError(ErrorCode.INTERNAL_ERROR, f"robot {name!r}: frame {ee['frame']!r} not in the URDF")
-        end_effectors.append(EndEffector(name=ee["name"], frame=ee["frame"], bit=bit))
-    ee_names = [e.name for e in end_effectors]
+        out = np.asarray(value, dtype=float).reshape(size)
+    except (TypeError, ValueError) as exc:
+        raise _bad(robot, f"{what} must be {size} numbers, got {value!r}") from exc
+    if not np.all(np.isfinite(out)):
+        raise _bad(robot, f"{what} must be finite, got {out.tolist()}")
+    return out
+
+
+def _joint_slices(model: pin.Model) -> dict[str, tuple[int, int]]:
+    """(idx_q, idx_v) of every 1-DoF joint by name (the free-flyer excluded)."""
+    return {model.names[j]: (model.joints[j].idx_q, model.joints[j].idx_v) for j in range(2, model.njoints)}
+
+
+def _reference_posture(robot: str, model: pin.Model, spec: Any, srdf: str | None) -> np.ndarray:
+    if isinstance(spec, str):
+        if srdf is None:
+            raise _bad(robot, f"reference_posture {spec!r} names an SRDF state but the description has no srdf")
+        pin.loadReferenceConfigurations(model, str(find_robot_file(srdf)[0]), False)
+        try:
+            return np.array(model.referenceConfigurations[spec])
+        except (KeyError, IndexError) as exc:
+            raise _bad(robot, f"SRDF has no posture {spec!r}") from exc
+    if not isinstance(spec, Mapping) or set(spec) - {"base", "joints"} or "base" not in spec:
+        raise _bad(robot, "reference_posture must be an SRDF state name or {base: [x, y, z, qx, qy, qz, qw], "
+                   f"joints: {{name: angle}}}}, got {spec!r}")
+    q = pin.neutral(model)
+    base = _vector(robot, spec["base"], 7, "reference_posture.base")
+    q[:3], q[3:7] = base[:3], base[3:] / np.linalg.norm(base[3:])
+    joints = _joint_slices(model)
+    for name, angle in (spec.get("joints") or {}).items():
+        if name not in joints:
+            raise _bad(robot, f"reference_posture names unknown joint {name!r}; joints: {sorted(joints)}")
+        q[joints[name][0]] = float(angle)
+    return q
+
+
+def _apply_limits(robot: str, model: pin.Model, spec: Mapping[str, Any]) -> None:
+    """Override URDF limits in place: ``{kind: {joint-name pattern: value}}``, patterns in file order."""
+    unknown = sorted(set(spec) - set(LIMIT_KINDS))
+    if unknown:
+        raise _bad(robot, f"limits: unknown kinds {unknown}; allowed {list(LIMIT_KINDS)}")
+    joints = _joint_slices(model)
+    effort, velocity = model.effortLimit.copy(), model.velocityLimit.copy()
+    lower, upper = model.lowerPositionLimit.copy(), model.upperPositionLimit.copy()
+    for kind, patterns in spec.items():
+        for pattern, value in patterns.items():
+            matched = [n for n in joints if fnmatch.fnmatchcase(n, pattern)]
+            if not matched:
+                raise _bad(robot, f"limits.{kind}: pattern {pattern!r} matches no joint; joints: {sorted(joints)}")
+            for name in matched:
+                iq, iv = joints[name]
+                if kind == "position":
+                    lower[iq], upper[iq] = _vector(robot, value, 2, f"limits.position[{pattern!r}]")
+                elif kind == "effort":
+                    effort[iv] = float(value)
+                else:
+                    velocity[iv] = float(value)
+    model.effortLimit, model.velocityLimit = effort, velocity
+    model.lowerPositionLimit, model.upperPositionLimit = lower, upper
+
+
+def _contact_frame(robot: str, model: pin.Model, ee: Mapping[str, Any]) -> str:
+    """The end-effector's frame; a new frame at ``offset`` in ``parent`` when ``parent`` is given."""
+    frame = ee["frame"]
+    if "parent" not in ee:
+        if not model.existFrame(frame):
+            raise _bad(robot, f"frame {frame!r} not in the URDF (give parent and offset to define it)")
+        return frame
+    if model.existFrame(frame):
+        raise _bad(robot, f"frame {frame!r} already exists in the URDF; drop parent/offset or rename it")
+    if not model.existFrame(ee["parent"]):
+        raise _bad(robot, f"parent frame {ee['parent']!r} of {frame!r} not in the URDF")
+    parent_id = model.getFrameId(ee["parent"])
+    parent = model.frames[parent_id]
+    offset = pin.SE3(np.eye(3), _vector(robot, ee.get("offset", (0, 0, 0)), 3, f"{frame} offset"))
+    model.addFrame(pin.Frame(frame, parent.parentJoint, parent_id, parent.placement * offset,
+                             pin.FrameType.OP_FRAME))
+    return frame
+
+
+def _end_effectors(robot: str, model: pin.Model, specs: list[Mapping[str, Any]]) -> list[EndEffector]:
+    if not specs:
+        raise _bad(robot, "end_effectors is empty; a robot needs at least one")
+    out = []
+    for bit, ee in enumerate(specs):
+        contact = ee.get("contact", "point")
+        if contact not in CONTACT_TYPES:
+            raise _bad(robot, f"end-effector {ee['name']!r}: contact {contact!r}; supported {list(CONTACT_TYPES)}")
+        kinds = ee.get("surface_kinds", [])
+        if not isinstance(kinds, list) or not all(isinstance(k, str) and k for k in kinds):
+            raise _bad(robot, f"end-effector {ee['name']!r}: surface_kinds must be a list of names, got {kinds!r}")
+        out.append(EndEffector(ee["name"], _contact_frame(robot, model, ee), bit, contact, tuple(kinds)))
+    names = [e.name for e in out]
+    if len(set(names)) != len(names):
+        raise _bad(robot, f"end-effector names must be unique, got {names}")
+    return out
+
+
+def _collision_spheres(robot: str, model: pin.Model, specs: list[Mapping[str, Any]],
+                       ee_names: list[str]) -> tuple[CollisionSphere, ...]:
     spheres = []
-    for sphere in spec.get("collision_spheres", []):
+    for sphere in specs:
         if not model.existFrame(sphere["frame"]):
-            raise PlanningError(ErrorCode.INTERNAL_ERROR,
-                                f"robot {name!r}: collision sphere frame {sphere['frame']!r} not in the URDF")
+            raise _bad(robot, f"collision sphere frame {sphere['frame']!r} not in the URDF")
         owner = sphere.get("end_effector", "")
         if owner and owner not in ee_names:
-            raise PlanningError(ErrorCode.INTERNAL_ERROR, f"robot {name!r}: collision sphere {sphere['name']!r} "
-                                f"names unknown end-effector {owner!r}; end-effectors: {ee_names}")
+            raise _bad(robot, f"collision sphere {sphere['name']!r} names unknown end-effector {owner!r}; "
+                       f"end-effectors: {ee_names}")
         spheres.append(CollisionSphere(sphere["name"], sphere["frame"], float(sphere["radius"]),
                                        tuple(float(x) for x in sphere.get("offset", (0.0, 0.0, 0.0))), owner))
-    return RobotModel(name, model, reference_q, end_effectors, urdf, tuple(spheres))
+    return tuple(spheres)
+
+
+@functools.lru_cache(maxsize=8)
+def load_robot(name: str | None = None) -> RobotModel:
+    """Load ``config/robots/<name>.yaml`` (None: the default robot). Cached: a worker loads each robot once."""
+    name = default_robot() if name is None else name
+    spec = robot_description(name)
+    urdf, root = find_robot_file(spec["urdf"])
+    model = pin.buildModelFromUrdf(str(urdf), pin.JointModelFreeFlyer())
+    _apply_limits(name, model, spec.get("limits") or {})
+    reference_q = _reference_posture(name, model, spec["reference_posture"], spec.get("srdf"))
+    end_effectors = _end_effectors(name, model, spec.get("end_effectors") or [])
+    spheres = _collision_spheres(name, model, spec.get("collision_spheres") or [], [e.name for e in end_effectors])
+    meshes = spec.get("meshes", "visual")
+    if meshes not in MESH_SOURCES:
+        raise _bad(name, f"meshes = {meshes!r}; allowed {list(MESH_SOURCES)}")
+    return RobotModel(name, model, reference_q, end_effectors, urdf, spheres, root, meshes)
