@@ -29,7 +29,7 @@ NODE_NAME = "tocsd_planner"
 OPTION_NAMES = ("population_size", "elites", "max_iterations", "free_phases", "max_solver_iterations", "workers",
                 "seed", "time_limit")
 SURFACE_KEYS = ("name", "origin", "normal", "axis_u", "half_length_u", "half_length_v", "friction", "thickness",
-                "allowed_end_effectors")
+                "allowed_end_effectors", "kind")
 TASK_KEYS = ("robot", "environment", "goal", "options")
 
 
@@ -90,7 +90,7 @@ def surface_msg(spec: Mapping[str, Any]) -> Any:
                    half_length_v=_number(spec["half_length_v"], f"{where}.half_length_v"),
                    friction=_number(spec["friction"], f"{where}.friction"),
                    thickness=_number(spec.get("thickness", 0.0), f"{where}.thickness"),
-                   allowed_end_effectors=[str(e) for e in allowed])
+                   allowed_end_effectors=[str(e) for e in allowed], kind=str(spec.get("kind", "")))
 
 
 def build_request(robot: str = "", preset: str = "", surfaces: Sequence[Mapping[str, Any]] = (),

@@ -14,7 +14,7 @@ import numpy as np
 import yaml
 
 from .errors import ErrorCode, PlanningError
-from .robot import config_dir
+from .robot import config_dir, default_robot
 
 PARAMETERIZATIONS = ("tangent", "quaternion")
 VARIANCE_UPDATES = ("paper", "elite_std")
@@ -43,7 +43,9 @@ class SearchSettings:
     min_prob: float = 0.05
     sigma_min: float = 1e-3
     variance_update: str = "paper"
-    allowed_codes: tuple[int, ...] = tuple(range(15))
+    # Contact codes a free phase may take (bit i = end-effector i); () = every code but "all in contact"
+    # for the robot's end-effector count (see schedule.contact_codes).
+    allowed_codes: tuple[int, ...] = ()
     violation_penalty: float = -10.0
     # A failed solve (crash, timeout, exception) scores the worst fitness seen minus this.
     failure_penalty: float = 10.0
@@ -100,6 +102,14 @@ def known_scenarios() -> list[str]:
     return sorted(p.stem for p in (config_dir() / "scenarios").glob("*.yaml"))
 
 
+def scenario_for(preset: str, robot: str) -> str:
+    """The scenario of an environment preset ("" = custom surfaces) for a robot: ``<robot>_<preset>`` when
+    the robot has its own (its fixed phases name its end-effectors), else the preset's own scenario."""
+    base = preset or "custom"
+    own = f"{robot}_{base}"
+    return own if (config_dir() / "scenarios" / f"{own}.yaml").is_file() else base
+
+
 def _replace_checked(obj: Any, updates: Mapping[str, Any], where: str) -> Any:
     """``dataclasses.replace`` that names unknown keys and coerces tuples from YAML lists."""
     names = {f.name: f for f in dataclasses.fields(obj)}
@@ -139,8 +149,9 @@ def validate_search(s: SearchSettings) -> None:
         raise bad(f"min_prob = {s.min_prob}; allowed [0, 1)")
     if s.variance_update not in VARIANCE_UPDATES:
         raise bad(f"variance_update = {s.variance_update!r}; allowed {list(VARIANCE_UPDATES)}")
-    if not s.allowed_codes:
-        raise bad("allowed_codes is empty; give at least one contact code")
+    if any(isinstance(c, bool) or not isinstance(c, int) or c < 0 for c in s.allowed_codes):
+        raise bad(f"allowed_codes = {list(s.allowed_codes)}; contact codes are integers >= 0 "
+                  "(bit i = end-effector i in contact; [] = all but all-in-contact)")
     if _finite(s.time_limit, "time_limit") < 0:
         raise bad(f"time_limit = {s.time_limit}; it must be >= 0 s (0 = no limit)")
     if s.workers < 0 or s.workers > 256:
@@ -199,7 +210,7 @@ def load_scenario(name: str, overrides: Mapping[str, Mapping[str, Any]] | None =
     validate_goal(goal)
     validate_search(search)
     validate_trajopt(trajopt)
-    return Scenario(name=name, robot=spec.get("robot", "talos"), environment=spec.get("environment", name),
+    return Scenario(name=name, robot=spec.get("robot") or default_robot(), environment=spec.get("environment", name),
                     goal=goal, leading_phases=tuple(spec.get("leading_phases", ())),
                     trailing_phases=tuple(spec.get("trailing_phases", ())), search=search, trajopt=trajopt)
 

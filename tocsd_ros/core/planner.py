@@ -22,7 +22,7 @@ from .errors import ErrorCode, PlanningError
 from .params import Scenario, SearchSettings, TaskGoal, TrajOptSettings, load_scenario
 from .result import PhysicsCheck, TrajOptResult, Trajectory
 from .robot import load_robot
-from .schedule import ContactSchedule, decode_member, phase_from_dict, schedule_to_dicts
+from .schedule import ContactSchedule, contact_codes, decode_member, phase_from_dict, schedule_to_dicts
 from .trajopt import interrupt_running_solves, solve_schedule
 from .verify import physics_check
 from .workers import CandidateExecutor, EvalFailure, add_interrupt_hook, make_executor
@@ -127,14 +127,15 @@ def request_for_scenario(name: str, overrides: dict | None = None,
     """A plan request from a named scenario (CLI, benchmarks, tests); surfaces are added to its preset."""
     scenario = load_scenario(name, overrides)
     robot = load_robot(scenario.robot)
-    env = make_environment(scenario.environment, extra_surfaces, robot.ee_names)
+    env = make_environment(scenario.environment, extra_surfaces, robot.ee_names, robot.surface_kinds)
     return PlanRequest(scenario, env, scenario.goal)
 
 
 def usable_codes(codes: tuple[int, ...], ee_names: list[str], environment: Environment) -> list[int]:
-    """Codes whose every end-effector has at least one surface it may touch."""
+    """Codes (``()`` = the robot's default, see ``contact_codes``) whose every end-effector has a surface."""
     reachable = [bool(environment.allowed_for(name)) for name in ee_names]
-    return [c for c in codes if all(reachable[i] for i in range(len(ee_names)) if c >> i & 1)]
+    return [c for c in contact_codes(codes, len(ee_names))
+            if all(reachable[i] for i in range(len(ee_names)) if c >> i & 1)]
 
 
 def fixed_phases(scenario: Scenario, ee_names: list[str]) -> tuple[ContactSchedule, ContactSchedule]:

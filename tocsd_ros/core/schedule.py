@@ -45,6 +45,21 @@ def code_to_contacts(code: int, ee_names: Sequence[str]) -> tuple[str, ...]:
     return tuple(name for bit, name in enumerate(ee_names) if code >> bit & 1)
 
 
+def contact_codes(allowed: Sequence[int], n_end_effectors: int) -> tuple[int, ...]:
+    """The codes a free phase may take: ``allowed``, or by default every code but all-in-contact.
+
+    The width follows the robot: ``2 ** n_end_effectors`` codes. A code out of range is an error naming
+    the range (a scenario written for another robot)."""
+    count = 2 ** n_end_effectors
+    if not allowed:
+        return tuple(range(count - 1)) if count > 2 else tuple(range(count))
+    wrong = [c for c in allowed if not 0 <= c < count]
+    if wrong:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"allowed_codes {wrong} out of range: with {n_end_effectors} "
+                            f"end-effectors the contact codes are 0..{count - 1}")
+    return tuple(allowed)
+
+
 def contacts_to_code(contacts: Sequence[str], ee_names: Sequence[str]) -> int:
     code = 0
     for name in contacts:

@@ -542,7 +542,7 @@ def extract_trajectory(robot: RobotModel, environment: Environment, schedule: Co
 
 
 def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSchedule,
-                   settings: TrajOptSettings, robot_name: str = "talos", max_iterations: int | None = None,
+                   settings: TrajOptSettings, robot_name: str | None = None, max_iterations: int | None = None,
                    warm_start: dict | None = None, penalty: float = -10.0,
                    stop_when_feasible: bool = True, time_limit_s: float | None = None) -> TrajOptResult:
     """Run the TO on one schedule with an iteration budget; fitness = penalty x violations.

@@ -83,6 +83,27 @@ def _cylinder(radius: float, half_length: float) -> tuple[np.ndarray, np.ndarray
     return vertices, faces
 
 
+def _sphere(radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """An octahedron subdivided once (32 triangles), projected onto the sphere: enough for a foot."""
+    vertices = [np.array(v, float) for v in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))]
+    faces = [(0, 2, 4), (2, 1, 4), (1, 3, 4), (3, 0, 4), (2, 0, 5), (1, 2, 5), (3, 1, 5), (0, 3, 5)]
+    midpoints: dict[tuple[int, int], int] = {}
+
+    def middle(a: int, b: int) -> int:
+        key = (min(a, b), max(a, b))
+        if key not in midpoints:
+            vertices.append((vertices[a] + vertices[b]) / 2)
+            midpoints[key] = len(vertices) - 1
+        return midpoints[key]
+
+    fine = []
+    for a, b, c in faces:
+        ab, bc, ca = middle(a, b), middle(b, c), middle(c, a)
+        fine += [(a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca)]
+    points = np.array(vertices)
+    return radius * points / np.linalg.norm(points, axis=1, keepdims=True), np.array(fine)
+
+
 def box_mesh(half_sides: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The 12 triangles of an axis-aligned box centred at the origin."""
     corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * half_sides
@@ -93,6 +114,8 @@ def box_mesh(half_sides: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _geometry_mesh(obj: pin.GeometryObject) -> tuple[np.ndarray, np.ndarray] | None:
     kind = type(obj.geometry).__name__
+    if kind == "Sphere":
+        return _sphere(float(obj.geometry.radius))
     if kind == "Cylinder":
         return _cylinder(float(obj.geometry.radius), float(obj.geometry.halfLength))
     if kind == "Box":
@@ -111,9 +134,11 @@ def _geometry_mesh(obj: pin.GeometryObject) -> tuple[np.ndarray, np.ndarray] | N
 
 @functools.lru_cache(maxsize=2)
 def _full_meshes(robot: RobotModel) -> tuple[LinkMesh, ...]:
-    package_root = robot.urdf_path.parents[3]  # .../share/example-robot-data/robots/<x>_data/robots/y.urdf
-    geometry = pin.buildGeomFromUrdf(robot.model, str(robot.urdf_path), pin.GeometryType.VISUAL,
-                                     package_dirs=[str(package_root.parent)])
+    # The robot's own meshes: its description chooses visual or collision geometry (the latter for robots
+    # whose visual meshes are not STL); URIs are package://example-robot-data/..., resolved from its root.
+    kind = pin.GeometryType.COLLISION if robot.mesh_source == "collision" else pin.GeometryType.VISUAL
+    geometry = pin.buildGeomFromUrdf(robot.model, str(robot.urdf_path), kind,
+                                     package_dirs=[str(robot.data_root.parent)])
     meshes = []
     for obj in geometry.geometryObjects:
         mesh = _geometry_mesh(obj)

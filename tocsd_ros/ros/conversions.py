@@ -4,9 +4,9 @@ Request semantics (also in the README):
 
 * ``robot`` "" = the node's ``default_robot``; an unknown name -> UNKNOWN_ROBOT.
 * ``environment.preset`` names both the surface preset and the scenario of the same name in
-  ``config/scenarios`` (fixed phases, search settings); "" = custom surfaces only, with the
-  ``custom`` scenario. ``environment.surfaces`` are added to the preset's. Unknown preset ->
-  UNKNOWN_ENVIRONMENT.
+  ``config/scenarios`` (fixed phases, search settings), ``<robot>_<preset>`` when the robot has its
+  own; "" = custom surfaces only, with the (robot's) ``custom`` scenario. ``environment.surfaces`` are
+  added to the preset's. Unknown preset -> UNKNOWN_ENVIRONMENT.
 * ``goal``: always used, except when entirely default (zero displacement and
   ``constrain_full_posture`` false): then the scenario's goal is used.
 * ``options``: a zero (or false) field = the node's default option (parameter), whose zero means the
@@ -26,13 +26,13 @@ import numpy as np
 
 from ..core.environment import Environment, known_presets, make_environment, make_surface
 from ..core.errors import ErrorCode, PlanningError
-from ..core.params import SearchSettings, TaskGoal, load_scenario, validate_goal
+from ..core.params import (Scenario, SearchSettings, TaskGoal, known_scenarios, load_scenario, scenario_for,
+                           validate_goal)
 from ..core.planner import PlanRequest, PlanResult, Progress
 from ..core.result import Trajectory
-from ..core.robot import known_robots, load_robot
+from ..core.robot import default_robot, known_robots, load_robot
 from . import messages
 
-CUSTOM_SCENARIO = "custom"
 MAX_WORKERS = 256
 MAX_DISPLACEMENT_M = 20.0
 # PlannerOptions field -> (scenario section, key); `workers`/`seed`/`time_limit` are handled apart.
@@ -184,13 +184,24 @@ def _overrides(options: Mapping[str, Any], defaults: Mapping[str, Any], base: Se
     return overrides
 
 
-def plan_request_from_msg(request: Any, default_robot: str = "talos",
+def _check_phases_fit(scenario: Scenario, ee_names: list[str]) -> None:
+    """A preset's scenario written for other end-effector names cannot frame this robot's search."""
+    named = {e for p in scenario.leading_phases + scenario.trailing_phases for e in p.get("end_effectors", ())}
+    foreign = sorted(named - set(ee_names))
+    if foreign:
+        own = [n for n in known_scenarios() if n.startswith(f"{scenario.robot}_")]
+        raise _invalid(f"scenario {scenario.name!r} has fixed phases for end-effectors {foreign}, which robot "
+                       f"{scenario.robot!r} does not have (its end-effectors: {ee_names}); scenarios of "
+                       f"{scenario.robot!r}: {own}")
+
+
+def plan_request_from_msg(request: Any, robot_if_unnamed: str | None = None,
                           default_options: Mapping[str, Any] | None = None) -> PlanRequest:
     """Validate a PlanMotion request (service request or action goal) and build the core request.
 
     Raises PlanningError (UNKNOWN_ROBOT, UNKNOWN_ENVIRONMENT or INVALID_REQUEST) before any work."""
     fields = msg_to_dict(request)
-    robot_name = fields["robot"] or default_robot
+    robot_name = fields["robot"] or robot_if_unnamed or default_robot()
     if robot_name not in known_robots():
         raise PlanningError(ErrorCode.UNKNOWN_ROBOT, f"unknown robot {robot_name!r}; known robots: {known_robots()}")
     preset = fields["environment"]["preset"]
@@ -202,14 +213,15 @@ def plan_request_from_msg(request: Any, default_robot: str = "talos",
     if options["elites"] and options["population_size"] and options["elites"] > options["population_size"]:
         raise _invalid(f"options.elites = {options['elites']} exceeds options.population_size = "
                        f"{options['population_size']}; allowed 1..population_size")
-    scenario_name = preset or CUSTOM_SCENARIO
+    scenario_name = scenario_for(preset, robot_name)
     base = load_scenario(scenario_name).search
     scenario = load_scenario(scenario_name, _overrides(options, default_options or {}, base))
     scenario = dataclasses.replace(scenario, robot=robot_name)
     robot = load_robot(robot_name)
+    _check_phases_fit(scenario, robot.ee_names)
     surfaces = [make_surface(s["name"], _vec(s["origin"]), _vec(s["normal"]), _vec(s["axis_u"]), s["half_length_u"],
                              s["half_length_v"], s["friction"], s["allowed_end_effectors"], robot.ee_names,
-                             thickness=s.get("thickness", 0.0))
+                             thickness=s.get("thickness", 0.0), kind=s.get("kind", ""))
                 for s in fields["environment"]["surfaces"]]
-    environment: Environment = make_environment(preset, surfaces, robot.ee_names)
+    environment: Environment = make_environment(preset, surfaces, robot.ee_names, robot.surface_kinds)
     return PlanRequest(scenario, environment, _goal(fields["goal"], scenario.goal))

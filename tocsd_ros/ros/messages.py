@@ -217,7 +217,7 @@ def surface_msg_dict(s: Surface) -> dict:
     return {"name": s.name, "origin": xyz(s.origin), "normal": xyz(s.normal), "axis_u": xyz(s.axis_u),
             "half_length_u": float(s.half_length_u), "half_length_v": float(s.half_length_v),
             "friction": float(s.friction), "thickness": float(getattr(s, "thickness", 0.0)),
-            "allowed_end_effectors": list(s.allowed_end_effectors)}
+            "allowed_end_effectors": list(s.allowed_end_effectors), "kind": s.kind}
 
 
 def request_fields_dict(request: PlanRequest) -> dict:

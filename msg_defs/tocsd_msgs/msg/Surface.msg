@@ -17,3 +17,6 @@ float64 friction
 float64 thickness
 # End effectors allowed to touch this surface; empty means all of them.
 string[] allowed_end_effectors
+# What the surface is (e.g. ground, rail, wall; "" = none). With allowed_end_effectors empty, a surface
+# with a kind admits the end-effectors whose robot description lists the kind (surface_kinds).
+string kind
