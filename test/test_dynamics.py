@@ -1,7 +1,5 @@
-"""tocsd_ros.core.dynamics.WholeBodyDynamics against Pinocchio (Talos and a small test model)."""
-import glob
-import site
-
+"""tocsd_ros.core.dynamics.WholeBodyDynamics against Pinocchio (every robot of config/robots and a small
+test model)."""
 import casadi as ca
 import numpy as np
 import pinocchio as pin
@@ -9,6 +7,7 @@ import pytest
 
 from tocsd_ros.core import lie
 from tocsd_ros.core.dynamics import WholeBodyDynamics
+from tocsd_ros.core.robot import known_robots, load_robot
 
 TOL = 1e-9
 TALOS_CONTACTS = ['left_sole_link', 'right_sole_link',
@@ -16,11 +15,7 @@ TALOS_CONTACTS = ['left_sole_link', 'right_sole_link',
 
 
 def load_talos() -> pin.Model:
-    d = glob.glob(site.getsitepackages()[0]
-                  + '/cmeel.prefix/share/example-robot-data/robots/talos_data')[0]
-    model = pin.buildModelFromUrdf(d + '/robots/talos_reduced.urdf', pin.JointModelFreeFlyer())
-    pin.loadReferenceConfigurations(model, d + '/srdf/talos.srdf', False)
-    return model
+    return load_robot('talos').model
 
 
 def build_small_model() -> pin.Model:
@@ -79,11 +74,13 @@ class Case:
         return fext
 
 
-@pytest.fixture(scope='module', params=['talos', 'small'])
+@pytest.fixture(scope='module', params=[*known_robots(), 'small'])
 def case(request) -> Case:
-    if request.param == 'talos':
-        return Case(load_talos(), TALOS_CONTACTS)
-    return Case(build_small_model(), [f'f{k}' for k in range(8)])
+    """A robot with its description's contact frames (some added there, at an offset), or the test model."""
+    if request.param == 'small':
+        return Case(build_small_model(), [f'f{k}' for k in range(8)])
+    robot = load_robot(request.param)
+    return Case(robot.model, robot.contact_frames)
 
 
 def np_(x):

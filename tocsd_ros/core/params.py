@@ -104,10 +104,12 @@ def known_scenarios() -> list[str]:
 
 def scenario_for(preset: str, robot: str) -> str:
     """The scenario of an environment preset ("" = custom surfaces) for a robot: ``<robot>_<preset>`` when
-    the robot has its own (its fixed phases name its end-effectors), else the preset's own scenario."""
+    the robot has its own for that preset (its fixed phases name its end-effectors), else the preset's."""
     base = preset or "custom"
-    own = f"{robot}_{base}"
-    return own if (config_dir() / "scenarios" / f"{own}.yaml").is_file() else base
+    own = config_dir() / "scenarios" / f"{robot}_{base}.yaml"
+    if own.is_file() and (yaml.safe_load(own.read_text()).get("environment") or "") == preset:
+        return own.stem
+    return base
 
 
 def _replace_checked(obj: Any, updates: Mapping[str, Any], where: str) -> Any:
