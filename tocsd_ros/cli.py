@@ -17,7 +17,8 @@ if TYPE_CHECKING:
 
 def _plan_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plan", help="plan a scenario and write summary.json, trajectory.npz, plan.mcap, figures")
-    p.add_argument("--scenario", default="handrails", help="handrails, chimney, flat or custom")
+    p.add_argument("--scenario", default="handrails",
+                   help="a scenario of config/scenarios (handrails, chimney, flat, custom, g1_step, go2_flat, ...)")
     p.add_argument("--surfaces", type=Path, default=None,
                    help="YAML file with a list `surfaces:` (as in config/environments) added to the scenario's "
                         "environment; with --scenario custom they are the whole environment")
@@ -85,7 +86,7 @@ def run_plan(args: argparse.Namespace) -> int:
     summary.update(scenario=args.scenario, goal=list(request.goal.base_displacement),
                    machine={"cores": os.cpu_count()})
     if result.trajectory is not None:
-        save_trajectory_files(result.trajectory, request.environment, out / "trajectory.npz")
+        save_trajectory_files(result.trajectory, request.environment, out / "trajectory.npz", request.scenario.robot)
         summary["trajectory_file"] = "trajectory.npz"
     summary["recording"] = str(write_plan(result, request, out))
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=json_default))

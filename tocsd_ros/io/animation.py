@@ -17,7 +17,7 @@ import pinocchio as pin
 from ..core.environment import Environment
 from ..core.result import Trajectory
 from ..core.robot import RobotModel
-from .figures import (ARROW_M_PER_N, SURFACE_COLORS, ee_abbreviation, ee_colors, motion_points,
+from .figures import (ARROW_M_PER_N, SURFACE_COLORS, ee_abbreviations, ee_colors, motion_points,
                       surface_quads)
 from .meshes import interpolate_configurations, robot_meshes
 
@@ -48,6 +48,7 @@ def animation_data(trajectory: Trajectory, environment: Environment, robot: Robo
                           "c": [round(c, 3) for c in m.color]})
 
     colors = ee_colors(trajectory.end_effectors)
+    short = ee_abbreviations(trajectory.end_effectors)
     frames = [model.getFrameId(f) for f in robot.contact_frames]
     data = model.createData()
     poses, segments, forces, contacts = [], [], [], []
@@ -67,7 +68,7 @@ def animation_data(trajectory: Trajectory, environment: Environment, robot: Robo
             if trajectory.contact[k, e]:
                 arrows += [*data.oMf[frames[e]].translation, *(trajectory.forces[k, e] * ARROW_M_PER_N), e]
         forces.append(_round(arrows))
-        contacts.append(" ".join(ee_abbreviation(n) for e, n in enumerate(trajectory.end_effectors)
+        contacts.append(" ".join(short[n] for e, n in enumerate(trajectory.end_effectors)
                                  if trajectory.contact[k, e]) or "flight")
 
     reach = motion_points(trajectory, robot)

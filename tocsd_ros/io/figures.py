@@ -51,8 +51,14 @@ def ee_label(name: str) -> str:
     return name.replace("_", " ")
 
 
-def ee_abbreviation(name: str) -> str:
-    return "".join(part[0].upper() for part in name.split("_") if part)
+def ee_abbreviations(names: list[str]) -> dict[str, str]:
+    """Short labels: initials ("left_foot" -> "LF") when they tell the end-effectors apart, else the
+    first word ("lf_foot", "lh_foot" -> "LF", "LH": a quadruped's legs share their initials)."""
+    initials = ["".join(part[0].upper() for part in n.split("_") if part) for n in names]
+    if len(set(initials)) == len(names):
+        return dict(zip(names, initials))
+    first = [n.split("_")[0].upper() for n in names]
+    return dict(zip(names, first if len(set(first)) == len(names) else [n.upper() for n in names]))
 
 
 def _finish(fig: plt.Figure, path: Path) -> Path:
@@ -380,7 +386,8 @@ def _scenes(trajectory: Trajectory, environment: Environment, robot: RobotModel,
 
 def _contacts_at(trajectory: Trajectory, t: float) -> str:
     k = int(np.clip(np.searchsorted(trajectory.times, t, side="right") - 1, 0, len(trajectory.times) - 1))
-    names = [ee_abbreviation(n) for e, n in enumerate(trajectory.end_effectors) if trajectory.contact[k, e]]
+    short = ee_abbreviations(trajectory.end_effectors)
+    names = [short[n] for e, n in enumerate(trajectory.end_effectors) if trajectory.contact[k, e]]
     return " ".join(names) or "flight"
 
 
@@ -420,7 +427,8 @@ def plot_snapshots(trajectory: Trajectory, environment: Environment, robot: Robo
                 if col == 0:
                     ax.set_ylabel(view.label, fontsize=9)
     colors = ee_colors(trajectory.end_effectors)
-    handles = [Patch(color=colors[n], label=f"{ee_label(n)} ({ee_abbreviation(n)}) force")
+    short = ee_abbreviations(trajectory.end_effectors)
+    handles = [Patch(color=colors[n], label=f"{ee_label(n)} ({short[n]}) force")
                for e, n in enumerate(trajectory.end_effectors) if trajectory.contact[:, e].any()]
     handles += [Patch(color=SURFACE_COLORS[i % len(SURFACE_COLORS)], alpha=0.5, label=s.name)
                 for i, s in enumerate(environment.surfaces)]

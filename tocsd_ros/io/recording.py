@@ -193,6 +193,16 @@ def load_plan(path: str | os.PathLike) -> PlanResult:
     return result_from_json(_plan_result_text(path))
 
 
+def load_plan_robot(path: str | os.PathLike) -> str | None:
+    """The robot named by the recorded request ("" there = the node's default; None: no request recorded)."""
+    topic = TOPICS["request"][0]
+    with open(path, "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _schema, _channel, _message, decoded in reader.iter_decoded_messages(topics=[topic]):
+            return decoded.robot
+    return None
+
+
 def load_plan_environment(path: str | os.PathLike) -> Environment | None:
     """The environment the plan was made in, as recorded (None for recordings that carry none)."""
     return environment_from_result_json(_plan_result_text(path))

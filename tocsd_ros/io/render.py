@@ -18,18 +18,20 @@ from ..core.environment import Environment
 from ..core.errors import PlanningError
 from ..core.planner import PlanResult, request_for_scenario
 from ..core.result import Trajectory
-from ..core.robot import RobotModel, load_robot
+from ..core.params import load_scenario
+from ..core.robot import RobotModel, default_robot, load_robot
 from .serialization import TRAJECTORY_ARRAYS as ARRAY_FIELDS
 from .serialization import environment_from_dict, environment_to_dict, schedule_from_dicts, schedule_to_dicts
 
 
-def save_trajectory_files(trajectory: Trajectory, environment: Environment, npz_path: Path) -> tuple[Path, Path]:
-    """Write ``X.npz`` (arrays, float32 to keep files small) and ``X.json`` (names, schedule, surfaces)."""
+def save_trajectory_files(trajectory: Trajectory, environment: Environment, npz_path: Path,
+                          robot: str = "") -> tuple[Path, Path]:
+    """Write ``X.npz`` (arrays, float32 to keep files small) and ``X.json`` (robot, names, schedule, surfaces)."""
     npz_path = Path(npz_path)
     arrays = {k: (v.astype(np.float32) if v.dtype.kind == "f" else v) for k, v in trajectory.to_arrays().items()}
     arrays["times"] = trajectory.times.astype(np.float64)  # node times are compared exactly
     np.savez_compressed(npz_path, **arrays)
-    meta = {"joint_names": list(trajectory.joint_names), "end_effectors": list(trajectory.end_effectors),
+    meta = {"robot": robot, "joint_names": list(trajectory.joint_names), "end_effectors": list(trajectory.end_effectors),
             "surface_names": list(trajectory.surface_names),
             "schedule": schedule_to_dicts(trajectory.schedule),
             "control_interpolation": trajectory.control_interpolation,
@@ -53,6 +55,19 @@ def load_trajectory_files(npz_path: Path) -> tuple[Trajectory, Environment]:
                             surface_names=meta["surface_names"], schedule=schedule,
                             control_interpolation=meta.get("control_interpolation", "zero_order_hold"))
     return trajectory, environment
+
+
+def robot_of(path: Path, result: PlanResult | None = None) -> str:
+    """The robot a trajectory file or recording was planned for: as saved or requested ("" = the default
+    robot), else (recordings without a request) the robot of the recorded scenario."""
+    if path.suffix == ".npz":
+        return json.loads(path.with_suffix(".json").read_text()).get("robot") or default_robot()
+    from .recording import load_plan_robot
+
+    requested = load_plan_robot(path)
+    if requested is None and result is not None:
+        return load_scenario(result.scenario).robot
+    return requested or default_robot()
 
 
 def render_plan(result: PlanResult, environment: Environment, robot: RobotModel, out_dir: Path) -> list[Path]:
@@ -86,18 +101,19 @@ def render_main(argv: list[str] | None = None) -> int:
                                      description="Render figures and an HTML animation of a recorded plan.")
     parser.add_argument("file", type=Path, help="a plan recording (.mcap) or a trajectory (.npz + .json beside it)")
     parser.add_argument("--out", type=Path, required=True, help="output directory (created if missing)")
-    parser.add_argument("--robot", default="talos", help="robot description name (default: talos)")
+    parser.add_argument("--robot", default=None,
+                        help="robot description name (default: the robot the file was planned for)")
     args = parser.parse_args(argv)
     if not args.file.is_file():
         print(f"tocsd render: {args.file} does not exist", file=sys.stderr)
         return 2
     start = time.perf_counter()
     try:
-        robot = load_robot(args.robot)
         if args.file.suffix == ".npz":
             from .animation import write_html_animation
             from .figures import render_figures
 
+            robot = load_robot(args.robot or robot_of(args.file))
             trajectory, environment = load_trajectory_files(args.file)
             paths = render_figures(trajectory, environment, robot, args.out)
             paths.append(write_html_animation(trajectory, environment, robot, args.out / "animation.html"))
@@ -109,6 +125,7 @@ def render_main(argv: list[str] | None = None) -> int:
                 print(f"tocsd render: {args.file} holds no trajectory ({result.code.name}: {result.message})",
                       file=sys.stderr)
                 return 1
+            robot = load_robot(args.robot or robot_of(args.file, result))
             paths = render_plan(result, _environment_for_recording(args.file, result), robot, args.out)
     except (PlanningError, OSError, KeyError, ValueError) as exc:
         print(f"tocsd render: cannot render {args.file}: {exc}", file=sys.stderr)
