@@ -20,7 +20,10 @@ from tocsd_ros.core.planner import fixed_phases, request_for_scenario, usable_co
 from tocsd_ros.core.robot import default_robot, known_robots, load_robot
 from tocsd_ros.core.schedule import contact_codes, make_phase
 from tocsd_ros.core.verify import physics_check
+from tocsd_ros.io.animation import FACES_PER_LINK, animation_data
+from tocsd_ros.io.figures import ee_abbreviations
 from tocsd_ros.io.meshes import posed_triangles, robot_meshes
+from tocsd_ros.io.render import load_trajectory_files, robot_of, save_trajectory_files
 
 # nq, nv, mass [kg], end-effectors in bit order, top of the drawn robot (60-triangle links) [m]
 EXPECTED = {
@@ -79,6 +82,37 @@ def test_added_contact_frames_sit_where_described() -> None:
     assert np.allclose(ankle.actInv(sole).translation, [0.038, 0.0, -0.0354], atol=1e-12)
 
 
+GO2 = {"urdf": "robots/go2_description/urdf/go2.urdf", "reference_posture": {"base": [0, 0, 0.3, 0, 0, 0, 1]},
+       "end_effectors": [{"name": "lf_foot", "frame": "FL_foot"}]}
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"reference_posture": {"base": [0, 0, 0.3, 0, 0, 0, 1], "joints": {"knee": 1.0}}},
+     r"reference_posture names unknown joint 'knee'; joints: \['FL_calf_joint'"),
+    ({"reference_posture": "standing"}, "names an SRDF state but the description has no srdf"),
+    ({"end_effectors": [{"name": "lf_foot", "frame": "FL_foot", "contact": "plane"}]},
+     r"contact 'plane'; supported \['point'\]"),
+    ({"end_effectors": [{"name": "lf_foot", "frame": "toe", "parent": "FL_toe"}]}, "parent frame 'FL_toe'"),
+    ({"end_effectors": [{"name": "lf_foot", "frame": "paw"}]}, "frame 'paw' not in the URDF"),
+    ({"end_effectors": []}, "end_effectors is empty"),
+    ({"limits": {"effort": {"*_wheel": 3.0}}}, r"pattern '\*_wheel' matches no joint"),
+    ({"limits": {"torque": {}}}, r"unknown kinds \['torque'\]; allowed \['effort', 'velocity', 'position'\]"),
+    ({"meshes": "dae"}, r"meshes = 'dae'; allowed \['visual', 'collision'\]"),
+])
+def test_broken_descriptions_say_what_is_wrong(change: dict, message: str, tmp_path, monkeypatch) -> None:
+    import yaml
+
+    from tocsd_ros.core import robot as robot_module
+
+    (tmp_path / "robots").mkdir()
+    name = tmp_path.name  # unique per case: the loaders cache by name
+    (tmp_path / "robots" / f"{name}.yaml").write_text(yaml.safe_dump({**GO2, **change}))
+    monkeypatch.setattr(robot_module, "config_dir", lambda: tmp_path)
+    with pytest.raises(PlanningError, match=message) as err:
+        load_robot(name)
+    assert err.value.code is ErrorCode.INTERNAL_ERROR and f"robot {name!r}" in err.value.message
+
+
 @pytest.mark.parametrize("name", sorted(EXPECTED))
 def test_drawn_with_its_own_meshes(name: str) -> None:
     robot = load_robot(name)
@@ -110,6 +144,12 @@ def test_presets_resolve_surface_kinds_per_robot() -> None:
     with pytest.raises(PlanningError, match="kind = 3; it must be a string") as err:
         make_surface("x", (0, 0, 0), (0, 0, 1), (1, 0, 0), 1, 1, 0.8, kind=3)
     assert err.value.code is ErrorCode.INVALID_REQUEST
+
+
+def test_abbreviations_tell_end_effectors_apart() -> None:
+    assert list(ee_abbreviations(load_robot("talos").ee_names).values()) == ["LF", "RF", "LH", "RH"]
+    assert list(ee_abbreviations(load_robot("go2").ee_names).values()) == ["LF", "RF", "LH", "RH"]
+    assert list(ee_abbreviations(["a_b", "a_bc", "ab"]).values()) == ["A_B", "A_BC", "AB"]
 
 
 def test_contact_codes_follow_the_end_effector_count() -> None:
@@ -206,7 +246,7 @@ def short_walk(name: str) -> tuple:
 
 
 @pytest.mark.parametrize("name", NEW_ROBOTS)
-def test_short_plan_is_feasible_and_physical(name: str) -> None:
+def test_short_plan_is_feasible_and_physical(name: str, tmp_path) -> None:
     robot = load_robot(name)
     flat = make_environment("flat", (), robot.ee_names, robot.surface_kinds)
     step = 0.1
@@ -222,3 +262,11 @@ def test_short_plan_is_feasible_and_physical(name: str) -> None:
     lift_offs = [int(np.sum(np.diff(traj.contact[:, e].astype(int)) == -1)) for e in range(len(robot.ee_names))]
     assert lift_offs == ([1, 1, 0, 0] if name == "g1" else [1, 1, 1, 1])  # G1's hands never touch
     assert_physical(physics_check(robot, flat, traj), robot)
+    # the trajectory file remembers its robot; the animation poses that robot's own meshes
+    npz, _ = save_trajectory_files(traj, flat, tmp_path / "plan.npz", robot=name)
+    assert robot_of(npz) == name
+    page = animation_data(load_trajectory_files(npz)[0], flat, robot)
+    assert len(page["meshes"]) == len(robot_meshes(robot, FACES_PER_LINK))
+    assert [e["name"] for e in page["end_effectors"]] == robot.ee_names
+    assert page["contacts"][0] == " ".join(ee_abbreviations(robot.ee_names)[n] for n in robot.ee_names
+                                           if "ground" in robot.end_effector(n).surface_kinds)

@@ -130,9 +130,8 @@ class RobotModel:
     """A floating-base robot: Pinocchio model, reference posture, end-effectors, sanitised limits."""
 
     def __init__(self, name: str, model: pin.Model, reference_q: np.ndarray,
-                 end_effectors: list[EndEffector], urdf_path: Path,
-                 collision_spheres: tuple[CollisionSphere, ...] = (), data_root: Path | None = None,
-                 mesh_source: str = "visual") -> None:
+                 end_effectors: list[EndEffector], urdf_path: Path, collision_spheres: tuple[CollisionSphere, ...],
+                 data_root: Path, mesh_source: str) -> None:
         self.name = name
         self.collision_spheres = collision_spheres
         self.model = model
@@ -140,7 +139,7 @@ class RobotModel:
         self.end_effectors = end_effectors
         self.urdf_path = urdf_path
         # Mesh URIs are package://example-robot-data/...: the root's parent resolves them.
-        self.data_root = data_root if data_root is not None else urdf_path.parents[3]
+        self.data_root = data_root
         self.mesh_source = mesh_source
         self.mass = float(pin.computeTotalMass(model))
         self.joint_names = [model.names[j] for j in range(2, model.njoints)]

@@ -26,7 +26,8 @@ from .serialization import environment_from_dict, environment_to_dict, schedule_
 
 def save_trajectory_files(trajectory: Trajectory, environment: Environment, npz_path: Path,
                           robot: str = "") -> tuple[Path, Path]:
-    """Write ``X.npz`` (arrays, float32 to keep files small) and ``X.json`` (robot, names, schedule, surfaces)."""
+    """Write ``X.npz`` (arrays, float32 to keep files small) and ``X.json`` (robot, names, schedule,
+    surfaces)."""
     npz_path = Path(npz_path)
     arrays = {k: (v.astype(np.float32) if v.dtype.kind == "f" else v) for k, v in trajectory.to_arrays().items()}
     arrays["times"] = trajectory.times.astype(np.float64)  # node times are compared exactly
