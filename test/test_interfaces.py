@@ -64,7 +64,7 @@ def test_message_fields():
         'name': 'string', 'origin': 'geometry_msgs/Point', 'normal': 'geometry_msgs/Vector3',
         'axis_u': 'geometry_msgs/Vector3', 'half_length_u': 'double',
         'half_length_v': 'double', 'friction': 'double', 'thickness': 'double',
-        'allowed_end_effectors': 'sequence<string>'}
+        'allowed_end_effectors': 'sequence<string>', 'kind': 'string'}
     assert Environment.get_fields_and_field_types() == {
         'preset': 'string', 'surfaces': 'sequence<tocsd_msgs/Surface>'}
     assert TaskGoal.get_fields_and_field_types() == {
