@@ -1,9 +1,11 @@
-# Unitree Go2 climbs the 10 cm step (config/environments/step.yaml): 0.75 m forward and 0.1 m up, all
-# four feet on the platform at the end. Any gait: every code but all four in contact is sampled.
+# Unitree Go2 climbs the 10 cm step (config/environments/step.yaml): 0.6 m forward and 0.1 m up, all
+# four feet on the platform at the end. Gaits with at least two feet down: the trot's diagonal pairs
+# (lf+rh 9, rf+lh 6), the four three-foot supports of a walk (7, 11, 13, 14) and full support (15).
+# (Every code but 15, flights and single feet included, left 604 violations after 22 candidates.)
 robot: go2
 environment: step
 goal:
-  base_displacement: [0.75, 0.0, 0.1]
+  base_displacement: [0.6, 0.0, 0.1]
   constrain_full_posture: true
 leading_phases:
   - {end_effectors: [lf_foot, rf_foot, lh_foot, rh_foot], duration: 0.2}
@@ -15,10 +17,10 @@ search:
   max_iterations: 5
   free_phases: 8
   initial_log_duration: -1.4   # 0.25 s
-  log_duration_bounds: [-2.3, -0.92]   # 0.1 .. 0.4 s
+  log_duration_bounds: [-1.9, -0.92]   # 0.15 .. 0.4 s
   initial_sigma: 1.0
   min_prob: 0.05
-  allowed_codes: []
+  allowed_codes: [6, 7, 9, 11, 13, 14, 15]
 trajopt:
   max_solver_iterations: 50
   fixed_phase_dt: 0.05
