@@ -1,7 +1,8 @@
-# Unitree Go2 climbs the 10 cm step (config/environments/step.yaml): 0.6 m forward and 0.1 m up, all
-# four feet on the platform at the end. Gaits with at least two feet down: the trot's diagonal pairs
-# (lf+rh 9, rf+lh 6), the four three-foot supports of a walk (7, 11, 13, 14) and full support (15).
-# (Every code but 15, flights and single feet included, left 604 violations after 22 candidates.)
+# Unitree Go2 trots up the 10 cm step (config/environments/step.yaml): 0.6 m forward and 0.1 m up,
+# all four feet on the platform at the end. Free phases choose among the trot's diagonal pairs
+# (lf+rh 9, rf+lh 6) and full support (15), as go2_flat. (Every code but 15 left 604 violations after
+# 22 candidates, walking codes 6, 7, 9, 11, 13, 14, 15 left 541 after 25: sequences in which a foot
+# never lifts cannot carry it to the platform.)
 robot: go2
 environment: step
 goal:
@@ -20,7 +21,7 @@ search:
   log_duration_bounds: [-1.9, -0.92]   # 0.15 .. 0.4 s
   initial_sigma: 1.0
   min_prob: 0.05
-  allowed_codes: [6, 7, 9, 11, 13, 14, 15]
+  allowed_codes: [6, 9, 15]
 trajopt:
   max_solver_iterations: 50
   fixed_phase_dt: 0.05
