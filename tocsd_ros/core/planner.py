@@ -23,7 +23,7 @@ from .params import Scenario, SearchSettings, TaskGoal, TrajOptSettings, load_sc
 from .result import PhysicsCheck, TrajOptResult, Trajectory
 from .robot import load_robot
 from .schedule import ContactSchedule, contact_codes, decode_member, phase_from_dict, schedule_to_dicts
-from .trajopt import interrupt_running_solves, solve_schedule
+from .trajopt import ensure_compiled, interrupt_running_solves, solve_schedule
 from .verify import physics_check
 from .workers import CandidateExecutor, EvalFailure, add_interrupt_hook, make_executor
 
@@ -277,6 +277,7 @@ class _PlanRun:
         if not codes:
             raise PlanningError(ErrorCode.INVALID_REQUEST, f"none of the allowed contact codes {list(s.allowed_codes)} "
                                 "can be realised: some end-effector in each has no surface it may touch")
+        ensure_compiled(self.robot, self.request.environment, self.scenario.trajopt)
         if s.free_phases == 0:
             self.iteration = 1
             self._evaluate([self.leading + self.trailing])

@@ -28,10 +28,12 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import gc
+import hashlib
 import math
 import os
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -44,7 +46,7 @@ from .params import TaskGoal, TrajOptSettings
 from .result import SolveStats, Trajectory, TrajOptResult
 from .robot import RobotModel, load_robot
 from .schedule import ContactSchedule
-from .codegen import compile_functions
+from .codegen import cache_dir, compile_functions, compiler_available
 from .continuous import continuous_check, exceeded_limits
 from .transcription import PARAMETERIZATIONS, BaseParameterization, Layout, ProblemShape, build_nlp
 
@@ -177,12 +179,41 @@ def intervals_for(schedule: ContactSchedule, settings: TrajOptSettings) -> tuple
                  for p in schedule)
 
 
-def shape_for(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
-              settings: TrajOptSettings) -> ProblemShape:
+def surface_slots(environment: Environment) -> int:
     # Surface slots come in blocks of four so environments with a similar surface count share one
     # built (and compiled) problem; unused slots stay inactive.
-    slots = SURFACE_BLOCK * math.ceil(len(environment.surfaces) / SURFACE_BLOCK)
-    return ProblemShape(robot.name, settings.parameterization, intervals_for(schedule, settings), slots)
+    return SURFACE_BLOCK * math.ceil(len(environment.surfaces) / SURFACE_BLOCK)
+
+
+def shape_for(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
+              settings: TrajOptSettings) -> ProblemShape:
+    return ProblemShape(robot.name, settings.parameterization, intervals_for(schedule, settings),
+                        surface_slots(environment))
+
+
+_FORMULATION_SOURCES = ("transcription.py", "dynamics.py", "lie.py", "codegen.py", "robot.py")
+
+
+def ensure_compiled(robot: RobotModel, environment: Environment, settings: TrajOptSettings) -> None:
+    """Compile the derivatives this environment's problems use here, in the caller's process, unless this
+    machine already has: a worker compiling inside a candidate runs into the candidate timeout (a fresh
+    machine needs minutes of gcc for Talos), is killed and replaced, and the next one starts over. The
+    per-interval functions depend on the robot, the parameterisation and the surface slots only; a
+    marker keyed by those and by the formulation's sources makes later calls a file lookup."""
+    if not settings.compile_derivatives or not compiler_available():
+        return
+    digest = hashlib.sha256()
+    for name in _FORMULATION_SOURCES:
+        digest.update(Path(__file__).with_name(name).read_bytes())
+    digest.update(robot.urdf_path.read_bytes())
+    digest.update(f"{robot.name}/{settings.parameterization}/{surface_slots(environment)}/{ca.__version__}".encode())
+    marker = cache_dir() / f"ready_{digest.hexdigest()[:20]}"
+    if marker.exists():
+        return
+    build_nlp(robot, ProblemShape(robot.name, settings.parameterization, (1,), surface_slots(environment)),
+              compile_functions)
+    release_freed_memory()
+    marker.touch()
 
 
 def assign_surfaces(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
