@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tocsd_ros.core.errors import PlanningError
+from tocsd_ros.core.schedule import log_from_duration
 
 if TYPE_CHECKING:
     from tocsd_ros.core.environment import Surface
@@ -17,7 +18,8 @@ if TYPE_CHECKING:
 
 def _plan_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plan", help="plan a scenario and write summary.json, trajectory.npz, plan.mcap, figures")
-    p.add_argument("--scenario", default="handrails", help="handrails, chimney, flat or custom")
+    p.add_argument("--scenario", default="handrails", help="a name in config/scenarios (handrails, chimney, flat, "
+                   "vault, stairs, custom, ...)")
     p.add_argument("--surfaces", type=Path, default=None,
                    help="YAML file with a list `surfaces:` (as in config/environments) added to the scenario's "
                         "environment; with --scenario custom they are the whole environment")
@@ -35,6 +37,9 @@ def _plan_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--elites", type=int, default=None)
     p.add_argument("--iterations", type=int, default=None, help="CEM iterations (K)")
     p.add_argument("--free-phases", type=int, default=None)
+    p.add_argument("--phase-duration", type=float, default=None, help="initial duration guess of a free phase (s)")
+    p.add_argument("--objective", default=None, help="feasibility (stop at the first feasible plan), min_time or "
+                   "min_effort (run all CEM iterations, keep the best feasible plan)")
     p.add_argument("--solver-iterations", type=int, default=None, help="Ipopt budget per candidate")
     p.add_argument("--parameterization", choices=["tangent", "quaternion"], default=None)
     p.add_argument("--time-limit", type=float, default=None, help="seconds (0 = none)")
@@ -48,6 +53,8 @@ def plan_overrides(args: argparse.Namespace, scenario_goal: tuple[float, float, 
         "seed": args.seed, "workers": args.workers, "executor": args.executor,
         "scheduler_address": args.scheduler, "population_size": args.population, "elites": args.elites,
         "max_iterations": args.iterations, "free_phases": args.free_phases, "time_limit": args.time_limit,
+        "objective": args.objective,
+        "initial_log_duration": None if args.phase_duration is None else log_from_duration(args.phase_duration),
     }.items() if v is not None}
     trajopt = {k: v for k, v in {"max_solver_iterations": args.solver_iterations,
                                  "parameterization": args.parameterization}.items() if v is not None}
@@ -94,7 +101,8 @@ def run_plan(args: argparse.Namespace) -> int:
         print(f"figures: {', '.join(p.name for p in figures)}")
     print(f"{result.code.name}: {result.message}")
     print(f"feasible={result.feasible} violations={result.violations} wall_time={result.planning_time:.1f}s "
-          f"cem_iterations={result.cem_iterations} evaluations={result.evaluations} -> {out / 'summary.json'}")
+          f"cem_iterations={result.cem_iterations} evaluations={result.evaluations} objective={result.objective}"
+          f" value={result.objective_value} -> {out / 'summary.json'}")
     return 0 if result.feasible else 1
 
 

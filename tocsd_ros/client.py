@@ -27,7 +27,7 @@ from .core.errors import ErrorCode, PlanningError
 
 NODE_NAME = "tocsd_planner"
 OPTION_NAMES = ("population_size", "elites", "max_iterations", "free_phases", "max_solver_iterations", "workers",
-                "seed", "time_limit")
+                "seed", "time_limit", "objective", "phase_duration")
 SURFACE_KEYS = ("name", "origin", "normal", "axis_u", "half_length_u", "half_length_v", "friction", "thickness",
                 "allowed_end_effectors")
 TASK_KEYS = ("robot", "environment", "goal", "options")
@@ -122,8 +122,12 @@ def build_request(robot: str = "", preset: str = "", surfaces: Sequence[Mapping[
     options = dict(options or {})
     _check_keys(options, OPTION_NAMES, "options")
     for name, value in options.items():
-        if name == "time_limit":
-            request.options.time_limit = _number(value, "options.time_limit")
+        if name in ("time_limit", "phase_duration"):
+            setattr(request.options, name, _number(value, f"options.{name}"))
+        elif name == "objective":
+            if not isinstance(value, str):
+                raise _invalid(f"options.objective = {value!r}; a string is required")
+            request.options.objective = value
         elif name == "seed":
             if value is not None:
                 request.options.use_seed, request.options.seed = True, _count(value, "options.seed")

@@ -10,6 +10,14 @@ from tocsd_ros.core.params import SearchSettings
 from tocsd_ros.core.planner import Progress as PlanProgress
 
 
+def objective_text(progress: PlanProgress) -> str:
+    """The kept plan's objective value, e.g. "min_time: 4.21" ("-" until one is feasible)."""
+    if progress.objective == "feasibility":
+        return ""
+    value = "-" if progress.best_objective is None else f"{progress.best_objective:.4g}"
+    return f"{progress.objective}: {value}"
+
+
 class ProgressDisplay:
     """One bar over all candidate evaluations of a plan, plus a line per evaluated candidate."""
 
@@ -19,9 +27,10 @@ class ProgressDisplay:
         self.total = search.population_size * search.max_iterations
         self.bar = Progress(TextColumn("[bold]CEM it {task.fields[iteration]}"), BarColumn(),
                             TextColumn("{task.completed}/{task.total} candidates"),
-                            TextColumn("best violations: {task.fields[best]}"), TimeElapsedColumn(),
+                            TextColumn("best violations: {task.fields[best]}"),
+                            TextColumn("{task.fields[objective]}"), TimeElapsedColumn(),
                             console=self.console, disable=not enabled)
-        self.task = self.bar.add_task("plan", total=self.total, iteration=0, best="-")
+        self.task = self.bar.add_task("plan", total=self.total, iteration=0, best="-", objective="")
 
     def __enter__(self) -> "ProgressDisplay":
         self.bar.__enter__()
@@ -32,7 +41,8 @@ class ProgressDisplay:
 
     def update(self, progress: PlanProgress) -> None:
         best = progress.best_violations if progress.best_violations >= 0 else "-"
-        self.bar.update(self.task, completed=progress.evaluated, iteration=progress.iteration, best=best)
+        self.bar.update(self.task, completed=progress.evaluated, iteration=progress.iteration, best=best,
+                        objective=objective_text(progress))
         c = progress.last_candidate
         if c is not None and self.enabled:
             outcome = f"{c.violations} violations" if c.violations is not None else f"failed ({c.failure})"

@@ -14,6 +14,7 @@ import numpy as np
 import yaml
 
 from .errors import ErrorCode, PlanningError
+from .objectives import validate_objective
 from .robot import config_dir
 
 PARAMETERIZATIONS = ("tangent", "quaternion")
@@ -36,8 +37,8 @@ class SearchSettings:
     population_size: int = 8
     elites: int = 4
     max_iterations: int = 5
-    free_phases: int = 10
-    initial_log_duration: float = -0.625
+    free_phases: int | None = 10  # None: derived from the task (core/sizing.py)
+    initial_log_duration: float | None = -0.625  # None: derived from the robot (core/sizing.py)
     log_duration_bounds: tuple[float, float] = (-1.6, -0.35)
     initial_sigma: float = 1.0
     min_prob: float = 0.05
@@ -54,6 +55,8 @@ class SearchSettings:
     scheduler_address: str = ""  # dask scheduler; "" = a LocalCluster on 127.0.0.1
     candidate_timeout_s: float = 300.0  # hard limit: the worker is killed and replaced
     polish: bool = True
+    objective: str = "feasibility"  # see core/objectives.py
+    effort_reference: float = 1e5  # N^2 m^2 s: scale of the min_effort fitness (core/objectives.py)
 
 
 @dataclass(frozen=True)
@@ -127,12 +130,17 @@ def validate_search(s: SearchSettings) -> None:
         raise bad(f"elites = {s.elites}; allowed 1..population_size ({s.population_size})")
     if not 1 <= s.max_iterations <= 1000:
         raise bad(f"max_iterations = {s.max_iterations}; allowed 1..1000")
-    if not 0 <= s.free_phases <= MAX_FREE_PHASES:
-        raise bad(f"free_phases = {s.free_phases}; allowed 0..{MAX_FREE_PHASES}")
+    if s.free_phases is not None and not 0 <= s.free_phases <= MAX_FREE_PHASES:
+        raise bad(f"free_phases = {s.free_phases}; allowed 0..{MAX_FREE_PHASES} (or null: derived from the task)")
     lo, hi = (_finite(b, "log_duration_bounds") for b in s.log_duration_bounds)
     if not lo < hi:
         raise bad(f"log_duration_bounds = {list(s.log_duration_bounds)}; the lower bound must be below the upper")
-    _finite(s.initial_log_duration, "initial_log_duration")
+    if s.initial_log_duration is not None and not lo <= _finite(s.initial_log_duration, "initial_log_duration") <= hi:
+        raise bad(f"initial_log_duration = {s.initial_log_duration} ({math.exp(s.initial_log_duration):.3g} s); "
+                  f"allowed within log_duration_bounds [{lo}, {hi}] ({math.exp(lo):.3g}..{math.exp(hi):.3g} s)")
+    validate_objective(s.objective)
+    if _finite(s.effort_reference, "effort_reference") <= 0:
+        raise bad(f"effort_reference = {s.effort_reference}; it must be > 0 (N^2 m^2 s)")
     if _finite(s.initial_sigma, "initial_sigma") <= 0 or _finite(s.sigma_min, "sigma_min") <= 0:
         raise bad("initial_sigma and sigma_min must be > 0")
     if not 0 <= _finite(s.min_prob, "min_prob") < 1:

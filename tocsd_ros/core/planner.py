@@ -2,9 +2,12 @@
 
 For K iterations: ask CEM-MD for N members, decode each into a schedule (scenario's fixed phases
 around the free ones), evaluate them with the TO under a fixed iteration budget in worker processes,
-fitness = penalty x violations (a failed evaluation scores the worst fitness seen minus a penalty),
-tell CEM-MD, stop at the first feasible member. The best member is then re-solved, warm-started
-from its own solution with a larger budget, and re-checked with Pinocchio.
+score them by the search objective (``core/objectives.py``; a failed evaluation scores the worst
+fitness seen minus a penalty) and tell CEM-MD. Objective ``feasibility`` stops at the first feasible
+member; ``min_time`` / ``min_effort`` run all iterations (or to the time limit) and keep the best
+feasible plan so far (an anytime planner: every progress report carries its objective value). The
+kept plan is then re-solved, warm-started from its own solution with a larger budget (kept only if
+it ranks at least as well), and re-checked with Pinocchio.
 """
 from __future__ import annotations
 
@@ -19,13 +22,17 @@ import numpy as np
 from .cem import CemMD, CemParameters, Population
 from .environment import Environment, Surface, make_environment
 from .errors import ErrorCode, PlanningError
+from .objectives import Objective
 from .params import Scenario, SearchSettings, TaskGoal, TrajOptSettings, load_scenario
 from .result import PhysicsCheck, TrajOptResult, Trajectory
-from .robot import load_robot
-from .schedule import ContactSchedule, decode_member, phase_from_dict, schedule_to_dicts
-from .trajopt import interrupt_running_solves, solve_schedule
+from .robot import RobotModel, load_robot
+from .sizing import sized_for_task
+from .schedule import ContactSchedule, Phase, decode_member, phase_from_dict, schedule_to_dicts
+from .trajopt import GUARD_MARGIN, assign_surfaces, initial_configuration, interrupt_running_solves, solve_schedule
 from .verify import physics_check
 from .workers import CandidateExecutor, EvalFailure, add_interrupt_hook, make_executor
+
+START_TOLERANCE = 0.01  # m: how far below a thin surface a body may start (rounding of the reference posture)
 
 
 @dataclass(frozen=True)
@@ -88,6 +95,10 @@ class Progress:
     elapsed: float
     best_schedule: list[dict]
     last_candidate: CandidateRecord | None = None
+    objective: str = "feasibility"
+    # Objective value of the plan kept so far (feasibility: its violations; min_time: its duration in s;
+    # min_effort: its integrated squared torque): for min_time / min_effort only once one is feasible.
+    best_objective: float | None = None
 
 
 @dataclass
@@ -108,10 +119,16 @@ class PlanResult:
     seed: int
     scenario: str
     polish: dict | None = None
+    objective: str = "feasibility"
+    objective_value: float | None = None  # of the returned plan (see Progress.best_objective)
+    # (elapsed s, evaluations, objective value) each time the kept plan's objective value improved
+    objective_history: list[tuple[float, int, float]] = field(default_factory=list)
 
     def summary(self) -> dict:
         return {"plan_id": self.plan_id, "code": self.code.name, "message": self.message,
                 "feasible": self.feasible, "violations": self.violations, "wall_time_s": self.planning_time,
+                "objective": self.objective, "objective_value": self.objective_value,
+                "objective_history": [list(h) for h in self.objective_history],
                 "cem_iterations": self.cem_iterations, "evaluations": self.evaluations,
                 "contact_sequence": self.schedule, "seed": self.seed, "scenario": self.scenario,
                 "best_violations_per_iteration": self.best_violations_per_iteration,
@@ -128,13 +145,35 @@ def request_for_scenario(name: str, overrides: dict | None = None,
     scenario = load_scenario(name, overrides)
     robot = load_robot(scenario.robot)
     env = make_environment(scenario.environment, extra_surfaces, robot.ee_names)
-    return PlanRequest(scenario, env, scenario.goal)
+    return PlanRequest(sized_for_task(scenario, scenario.goal, robot), env, scenario.goal)
 
 
 def usable_codes(codes: tuple[int, ...], ee_names: list[str], environment: Environment) -> list[int]:
     """Codes whose every end-effector has at least one surface it may touch."""
     reachable = [bool(environment.allowed_for(name)) for name in ee_names]
     return [c for c in codes if all(reachable[i] for i in range(len(ee_names)) if c >> i & 1)]
+
+
+def check_start_clearance(robot: RobotModel, environment: Environment, first_phase: Phase | None) -> None:
+    """A thin surface (thickness 0) is a half-space: nothing may go below it where its patch covers (with
+    the TO's guard margin). A body that starts below one (in the TO's initial configuration) violates that
+    from the first node on: the task is infeasible before any search, so say so instead. ``first_phase``:
+    the scenario's first fixed phase (None: none, the reference posture as it is)."""
+    ee_initial = np.array([m.translation for m in robot.frame_placements(robot.reference_q)])
+    start = (first_phase or Phase((), 1.0),)
+    assignment, _ = assign_surfaces(robot, environment, start, ee_initial, np.zeros(3))
+    bodies = robot.body_positions(initial_configuration(robot, environment, assignment))
+    for k, srf in enumerate(environment.surfaces):
+        if srf.is_solid:
+            continue
+        for name, point, radius, owner in zip(robot.body_names, bodies, robot.body_radii, robot.body_owner):
+            height = srf.local_coordinates(point)[2]
+            touching = owner >= 0 and assignment[0, owner] == k
+            if not touching and srf.covers(point, GUARD_MARGIN) and height < radius - START_TOLERANCE:
+                raise PlanningError(ErrorCode.INVALID_REQUEST, (
+                    f"surface {srf.name!r} has thickness 0 (a half-space: nothing may go below its patch) but "
+                    f"the robot's {name} starts {radius - height:.3f} m too low under it; give the surface its "
+                    "real thickness (> 0 m: a solid the robot may pass beside and under) or move it"))
 
 
 def fixed_phases(scenario: Scenario, ee_names: list[str]) -> tuple[ContactSchedule, ContactSchedule]:
@@ -151,6 +190,10 @@ def make_search(s: SearchSettings, n_end_effectors: int, codes: list[int], seed:
         lower=s.log_duration_bounds[0], upper=s.log_duration_bounds[1], allowed_categories=[codes] * s.free_phases,
         min_prob=s.min_prob, sigma_min=s.sigma_min, variance_update=s.variance_update),
         s.free_phases, np.random.default_rng(seed))
+
+
+def make_objective(s: SearchSettings) -> Objective:
+    return Objective(s.objective, s.violation_penalty, s.effort_reference)
 
 
 class Planner:
@@ -194,10 +237,12 @@ class _PlanRun:
         self.seed = self.search.seed if self.search.seed is not None else int.from_bytes(os.urandom(4), "little")
         ee = self.robot.ee_names
         self.leading, self.trailing = fixed_phases(self.scenario, ee)
+        self.objective = make_objective(self.search)
         self.candidates: list[CandidateRecord] = []
         self.best: TrajOptResult | None = None
         self.best_fitness = -np.inf
         self.best_key = (0, 0)  # (iteration, index) of the best candidate
+        self.objective_history: list[tuple[float, int, float]] = []
         self.worst_fitness: float | None = None
         self.best_per_iteration: list[int] = []
         self.iteration = 0
@@ -213,6 +258,15 @@ class _PlanRun:
         return self.stop_reason is not None
 
     # --- progress
+    @property
+    def feasible_found(self) -> bool:
+        return bool(self.best and self.best.feasible)
+
+    def best_objective(self) -> float | None:
+        if self.best is None or (not self.objective.stops_at_first_feasible and not self.best.feasible):
+            return None
+        return self.objective.value(self.best.violations, self.best.trajectory)
+
     def _report(self, last: CandidateRecord | None = None) -> None:
         if self.on_progress is None:
             return
@@ -220,9 +274,9 @@ class _PlanRun:
             plan_id=self.request.plan_id, iteration=self.iteration, evaluated=len(self.candidates),
             best_violations=self.best.violations if self.best else -1,
             best_fitness=float(self.best_fitness) if self.best else 0.0,
-            feasible_found=bool(self.best and self.best.feasible), elapsed=time.monotonic() - self.start,
+            feasible_found=self.feasible_found, elapsed=time.monotonic() - self.start,
             best_schedule=schedule_to_dicts(self.best.trajectory.schedule) if self.best else [],
-            last_candidate=last))
+            last_candidate=last, objective=self.objective.name, best_objective=self.best_objective()))
 
     def _payload(self, schedule: ContactSchedule, max_iterations: int | None = None,
                  warm_start: dict | None = None, polish: bool = False) -> CandidatePayload:
@@ -234,12 +288,11 @@ class _PlanRun:
 
     def _record(self, index: int, schedule: ContactSchedule, outcome: object) -> CandidateRecord:
         if isinstance(outcome, TrajOptResult):
-            fitness = float(outcome.fitness)
+            fitness = self.objective.fitness(outcome.violations, outcome.trajectory)
             self.worst_fitness = fitness if self.worst_fitness is None else min(self.worst_fitness, fitness)
-            # Ties go to the earlier candidate, not to whichever worker finished first.
             key = (self.iteration, index)
-            if fitness > self.best_fitness or (fitness == self.best_fitness and key < self.best_key):
-                self.best, self.best_fitness, self.best_key = outcome, fitness, key
+            if self._ranks_above(outcome, fitness, key):
+                self._keep(outcome, fitness, key, evaluations=len(self.candidates) + 1)
             record = CandidateRecord(self.iteration, index, schedule_to_dicts(schedule), fitness, outcome.violations,
                                      None, outcome.stats.status, outcome.stats.iterations, outcome.stats.solve_time_s,
                                      outcome.violated_groups)
@@ -249,6 +302,20 @@ class _PlanRun:
                                      None, None, None, {})
         self.candidates.append(record)
         return record
+
+    def _ranks_above(self, outcome: TrajOptResult, fitness: float, key: tuple[int, int]) -> bool:
+        """Feasible before infeasible, then by fitness; ties go to the earlier candidate, not to whichever
+        worker finished first."""
+        if self.best is None:
+            return True
+        mine, kept = (outcome.feasible, fitness), (self.best.feasible, self.best_fitness)
+        return mine > kept or (mine == kept and key < self.best_key)
+
+    def _keep(self, outcome: TrajOptResult, fitness: float, key: tuple[int, int], evaluations: int) -> None:
+        self.best, self.best_fitness, self.best_key = outcome, fitness, key
+        value = self.best_objective()
+        if value is not None and (not self.objective_history or value < self.objective_history[-1][2]):
+            self.objective_history.append((time.monotonic() - self.start, evaluations, value))
 
     def _failure_fitness(self) -> float:
         # Never NaN: below the worst fitness seen so far (or below any plausible score if none yet).
@@ -265,9 +332,13 @@ class _PlanRun:
             self._report(records[index])
 
         self.executor.evaluate(evaluate_candidate, [self._payload(s) for s in schedules], on_result=on_result,
-                               should_stop=lambda: self._stop_requested() or bool(self.best and self.best.feasible),
+                               should_stop=lambda: self._stop_requested() or self._done(),
                                should_interrupt=self._stop_requested)
         return [records.get(i) for i in range(len(schedules))]
+
+    def _done(self) -> bool:
+        """The objective is met: a feasible plan under ``feasibility``; never before the end otherwise."""
+        return self.objective.stops_at_first_feasible and self.feasible_found
 
     def run(self) -> PlanResult:
         s = self.search
@@ -276,6 +347,7 @@ class _PlanRun:
         if not codes:
             raise PlanningError(ErrorCode.INVALID_REQUEST, f"none of the allowed contact codes {list(s.allowed_codes)} "
                                 "can be realised: some end-effector in each has no surface it may touch")
+        check_start_clearance(self.robot, self.request.environment, self.leading[0] if self.leading else None)
         if s.free_phases == 0:
             self.iteration = 1
             self._evaluate([self.leading + self.trailing])
@@ -291,7 +363,7 @@ class _PlanRun:
                                            self.trailing) for m in range(len(population))]
                 records = self._evaluate(schedules)
                 self.best_per_iteration.append(self.best.violations if self.best else -1)
-                if self.best and self.best.feasible:
+                if self._done():
                     break
                 if any(r is None for r in records):
                     break  # stopped part-way: the population was not fully scored
@@ -302,7 +374,9 @@ class _PlanRun:
         return self._result(polish)
 
     def _polish(self) -> dict | None:
-        """Re-solve the best candidate from its own solution with a larger budget; keep it if not worse."""
+        """Re-solve the kept plan from its own solution with a larger budget; keep the result only if it
+        ranks at least as well (same schedule, so the same duration under min_time: the polish can only
+        lose feasibility or, under min_effort, spend more effort, and is then dropped)."""
         if self.best is None or not self.search.polish or self.stop_reason is not None or self._stop_requested():
             return None
         budget = self.scenario.trajopt.polish_iterations
@@ -310,11 +384,14 @@ class _PlanRun:
         outcome = self.executor.evaluate(evaluate_candidate, [payload], should_interrupt=self._stop_requested)[0]
         if not isinstance(outcome, TrajOptResult):
             return {"failure": getattr(outcome, "reason", repr(outcome))}
+        fitness = self.objective.fitness(outcome.violations, outcome.trajectory)
+        kept = (outcome.feasible, fitness) >= (self.best.feasible, self.best_fitness)
         info = {"violations_before": self.best.violations, "violations_after": outcome.violations,
+                "fitness_before": self.best_fitness, "fitness_after": fitness, "kept": kept,
                 "iterations": outcome.stats.iterations, "status": outcome.stats.status,
                 "solve_time_s": outcome.stats.solve_time_s}
-        if outcome.violations <= self.best.violations:
-            self.best = outcome
+        if kept:
+            self._keep(outcome, fitness, self.best_key, evaluations=len(self.candidates))
         return info
 
     def _result(self, polish: dict | None) -> PlanResult:
@@ -323,8 +400,13 @@ class _PlanRun:
         if self.stop_reason is ErrorCode.CANCELLED:  # honoured even when the best so far is feasible
             code = ErrorCode.CANCELLED
             message = "cancelled; returning the best plan so far" + (" (feasible)" if feasible else "")
-        elif feasible:
+        elif feasible and self.objective.stops_at_first_feasible:
             code, message = ErrorCode.SUCCESS, "feasible plan found"
+        elif feasible:
+            found = sum(1 for c in self.candidates if c.violations == 0)
+            code = ErrorCode.SUCCESS
+            message = (f"best of {found} feasible candidates by {self.objective.name}: "
+                       f"{self.best_objective():.6g} {self.objective.unit}")
         elif self.stop_reason is not None:
             code = self.stop_reason
             message = ("cancelled" if code is ErrorCode.CANCELLED else
@@ -342,4 +424,6 @@ class _PlanRun:
             schedule=schedule_to_dicts(best.trajectory.schedule) if best else [],
             planning_time=time.monotonic() - self.start, cem_iterations=self.iteration,
             evaluations=len(self.candidates), best_violations_per_iteration=self.best_per_iteration,
-            candidates=self.candidates, physics=physics, seed=self.seed, scenario=self.scenario.name, polish=polish)
+            candidates=self.candidates, physics=physics, seed=self.seed, scenario=self.scenario.name, polish=polish,
+            objective=self.objective.name, objective_value=self.best_objective(),
+            objective_history=self.objective_history)

@@ -11,7 +11,9 @@ Request semantics (also in the README):
   ``constrain_full_posture`` false): then the scenario's goal is used.
 * ``options``: a zero (or false) field = the node's default option (parameter), whose zero means the
   scenario's value. When ``elites`` is defaulted it is capped at the population size; an explicit
-  ``elites`` above it is INVALID_REQUEST.
+  ``elites`` above it is INVALID_REQUEST. ``objective`` "" = the scenario's; ``phase_duration`` 0 = the
+  scenario's initial duration guess. The custom scenario derives the free phase count and that guess
+  from the task when they are left 0 (``core/sizing.py``).
 """
 from __future__ import annotations
 
@@ -26,10 +28,12 @@ import numpy as np
 
 from ..core.environment import Environment, known_presets, make_environment, make_surface
 from ..core.errors import ErrorCode, PlanningError
+from ..core.objectives import validate_objective
 from ..core.params import SearchSettings, TaskGoal, load_scenario, validate_goal
 from ..core.planner import PlanRequest, PlanResult, Progress
 from ..core.result import Trajectory
 from ..core.robot import known_robots, load_robot
+from ..core.sizing import sized_for_task
 from . import messages
 
 CUSTOM_SCENARIO = "custom"
@@ -177,6 +181,18 @@ def _overrides(options: Mapping[str, Any], defaults: Mapping[str, Any], base: Se
         raise _invalid(f"options.workers = {options['workers']}; allowed 0 (= the node's pool)..{MAX_WORKERS}")
     if options["use_seed"]:
         overrides["search"]["seed"] = int(options["seed"])
+    if options["objective"]:
+        validate_objective(options["objective"])
+        overrides["search"]["objective"] = options["objective"]
+    phase_duration = float(options["phase_duration"])
+    if phase_duration < 0:
+        raise _invalid(f"options.phase_duration = {phase_duration}; it must be >= 0 s (0 = the scenario's)")
+    if phase_duration:
+        lo, hi = (math.exp(b) for b in base.log_duration_bounds)
+        if not lo <= phase_duration <= hi:
+            raise _invalid(f"options.phase_duration = {phase_duration} s; allowed {lo:.3g}..{hi:.3g} s (the "
+                           "scenario's phase duration bounds) or 0 (the scenario's guess)")
+        overrides["search"]["initial_log_duration"] = math.log(phase_duration)
     if not explicit_elites:
         population = overrides["search"].get("population_size") or base.population_size
         elites = overrides["search"].get("elites") or base.elites
@@ -212,4 +228,5 @@ def plan_request_from_msg(request: Any, default_robot: str = "talos",
                              thickness=s.get("thickness", 0.0))
                 for s in fields["environment"]["surfaces"]]
     environment: Environment = make_environment(preset, surfaces, robot.ee_names)
-    return PlanRequest(scenario, environment, _goal(fields["goal"], scenario.goal))
+    goal = _goal(fields["goal"], scenario.goal)
+    return PlanRequest(sized_for_task(scenario, goal, robot), environment, goal)

@@ -191,7 +191,8 @@ def progress_dict(progress: Progress) -> dict:
     return {"plan_id": progress.plan_id, "iteration": int(progress.iteration), "evaluated": int(progress.evaluated),
             "best_violations": int(progress.best_violations), "best_fitness": float(progress.best_fitness),
             "feasible_found": bool(progress.feasible_found), "elapsed": float(progress.elapsed),
-            "best_contact_sequence": contact_phase_dicts(progress.best_schedule)}
+            "best_contact_sequence": contact_phase_dicts(progress.best_schedule), "objective": progress.objective,
+            "best_objective": -1.0 if progress.best_objective is None else float(progress.best_objective)}
 
 
 def response_dict(result: PlanResult | None, code: ErrorCode, message: str, plan_id: str = "",
@@ -232,7 +233,8 @@ def request_fields_dict(request: PlanRequest) -> dict:
             "options": {"population_size": s.population_size, "elites": s.elites,
                         "max_iterations": s.max_iterations, "free_phases": s.free_phases,
                         "max_solver_iterations": t.max_solver_iterations, "workers": s.workers or 0,
-                        "use_seed": s.seed is not None, "seed": s.seed or 0, "time_limit": float(s.time_limit)}}
+                        "use_seed": s.seed is not None, "seed": s.seed or 0, "time_limit": float(s.time_limit),
+                        "objective": s.objective, "phase_duration": math.exp(s.initial_log_duration)}}
 
 
 def plan_request_dict(plan_id: str, fields: dict) -> dict:

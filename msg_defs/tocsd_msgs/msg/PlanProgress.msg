@@ -10,3 +10,8 @@ bool feasible_found
 # Seconds since the run started.
 float64 elapsed
 ContactPhase[] best_contact_sequence
+# The run's objective (PlannerOptions.objective) and the objective value of the plan kept so far:
+# feasibility: its violations; min_time: its total duration [s]; min_effort: its integrated squared
+# joint torque [N^2 m^2 s]. -1 = none yet (min_time / min_effort: no feasible plan yet).
+string objective
+float64 best_objective

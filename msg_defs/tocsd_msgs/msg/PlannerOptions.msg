@@ -2,7 +2,7 @@
 uint32 population_size
 uint32 elites
 uint32 max_iterations
-# Number of free (optimised) contact phases.
+# Number of free (optimised) contact phases (custom surfaces: 0 = derived from the task).
 uint32 free_phases
 # Iteration limit of each trajectory-optimisation solve.
 uint32 max_solver_iterations
@@ -13,3 +13,9 @@ bool use_seed
 uint64 seed
 # Wall-clock limit for the whole planning run [s].
 float64 time_limit
+# What the search optimises: "feasibility" (stop at the first feasible plan), "min_time" (shortest
+# total duration) or "min_effort" (least integrated squared joint torque); the last two run all CEM
+# iterations or until time_limit, keeping the best feasible plan so far. "" = the scenario's.
+string objective
+# Initial duration guess of a free phase [s]; 0 = the scenario's (custom surfaces: derived from the robot).
+float64 phase_duration

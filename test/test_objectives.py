@@ -1,0 +1,206 @@
+"""Search objectives (feasibility / min_time / min_effort), task-derived search sizes and the request
+fields that select them. The planner loop runs for real on a cheap stand-in for the TO."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tocsd_ros.core import planner as planner_module
+from tocsd_ros.core.errors import ErrorCode, PlanningError
+from tocsd_ros.core.objectives import Objective, integrated_squared_torque
+from tocsd_ros.core.planner import Planner, Progress, request_for_scenario
+from tocsd_ros.core.result import SolveStats, Trajectory, TrajOptResult
+from tocsd_ros.core.robot import load_robot
+from tocsd_ros.core.workers import SerialExecutor
+
+TALOS = load_robot("talos")
+
+
+def fake_trajectory(schedule, torque: float) -> Trajectory:
+    """One node per phase boundary, the reference posture throughout, a constant torque on every joint."""
+    times = np.concatenate([[0.0], np.cumsum([p.duration for p in schedule])])
+    n, nv, n_ee = len(times), TALOS.model.nv, len(TALOS.ee_names)
+    return Trajectory(times=times, q=np.tile(TALOS.reference_q, (n, 1)), v=np.zeros((n, nv)), a=np.zeros((n, nv)),
+                      forces=np.zeros((n, n_ee, 3)), tau=np.full((n, nv), torque), contact=np.zeros((n, n_ee), bool),
+                      surface=-np.ones((n, n_ee), int), joint_names=list(TALOS.joint_names),
+                      end_effectors=TALOS.ee_names, surface_names=["ground"], schedule=tuple(schedule),
+                      control_interpolation="first_order_hold")
+
+
+def cheap_evaluation(payload) -> TrajOptResult:
+    """Stand-in for the TO: one violation per free phase shorter than 0.3 s (too quick: the tension
+    min_time has to live with), torque grows with the number of single-support phases; the polish
+    (stop_when_feasible False) always breaks the plan."""
+    free = [p for p in payload.schedule if not p.fixed]
+    violations = 7 if not payload.stop_when_feasible else sum(1 for p in free if p.duration < 0.3)
+    torque = 10.0 + 5.0 * sum(1 for p in free if len(p.contacts) == 1)
+    stats = SolveStats("fake", 1, 0.0, 0.0, 0.0, 0.0, 0, 0, 0)
+    return TrajOptResult(violations, payload.penalty * violations, {}, stats,
+                         fake_trajectory(payload.schedule, torque), {"x": None})
+
+
+class CheapExecutor(SerialExecutor):
+    """The serial executor running the stand-in instead of the TO."""
+
+    def evaluate(self, fn, payloads, on_result=None, should_stop=None, should_interrupt=None):
+        return super().evaluate(cheap_evaluation, payloads, on_result, should_stop, should_interrupt)
+
+
+def plan(monkeypatch, objective: str, polish: bool = False, penalty: float = -10.0):
+    monkeypatch.setattr(planner_module, "physics_check", lambda *args: None)  # the stand-in has no physics
+    request = request_for_scenario("flat", {"search": {"population_size": 6, "elites": 3, "max_iterations": 4,
+                                                       "free_phases": 3, "seed": 4, "objective": objective,
+                                                       "polish": polish, "violation_penalty": penalty}})
+    progress: list[Progress] = []
+    result = Planner(CheapExecutor()).plan(request, on_progress=progress.append)
+    return result, progress
+
+
+def duration(record) -> float:
+    return sum(p["duration"] for p in record.schedule)
+
+
+def test_feasibility_stops_at_the_first_feasible_iteration(monkeypatch) -> None:
+    result, _ = plan(monkeypatch, "feasibility")
+    first = [c for c in result.candidates if c.violations == 0][0]
+    assert result.feasible and result.cem_iterations == first.iteration == 1
+    assert result.evaluations == first.index + 1  # candidates after the first feasible one are not started
+
+
+def test_min_time_runs_every_iteration_and_keeps_the_shortest_feasible_plan(monkeypatch) -> None:
+    result, progress = plan(monkeypatch, "min_time")
+    assert result.code is ErrorCode.SUCCESS and result.feasible
+    assert result.cem_iterations == 4 and result.evaluations == 24  # feasible in iteration 1, went on
+    assert any(c.violations == 0 for c in result.candidates if c.iteration == 1)
+    feasible = [c for c in result.candidates if c.violations == 0]
+    shortest = min(duration(c) for c in feasible)
+    assert result.objective == "min_time" and result.objective_value == pytest.approx(shortest)
+    assert result.trajectory.duration == pytest.approx(shortest)
+    # The authors' fitness can rank a short infeasible candidate above a longer feasible one; the plan
+    # returned is still the best feasible.
+    assert all(c.fitness == pytest.approx(-10 * c.violations - duration(c)) for c in result.candidates)
+    values = [p.best_objective for p in progress if p.best_objective is not None]
+    assert values and values == sorted(values, reverse=True) and values[-1] == pytest.approx(shortest)
+    assert values[0] > values[-1]  # it improved after the first feasible plan
+    history = [h[2] for h in result.objective_history]
+    assert history == sorted(set(history), reverse=True) and history[-1] == pytest.approx(shortest)
+    assert "min_time" in result.message
+
+
+def test_min_time_returns_a_feasible_plan_over_shorter_infeasible_ones(monkeypatch) -> None:
+    # A small penalty makes short infeasible candidates outrank long feasible ones in the fitness.
+    result, _ = plan(monkeypatch, "min_time", penalty=-0.01)
+    fittest = max(result.candidates, key=lambda c: c.fitness)
+    assert fittest.violations > 0 and result.feasible
+    assert result.objective_value == pytest.approx(min(duration(c) for c in result.candidates if c.violations == 0))
+
+
+def test_polish_that_breaks_the_plan_is_dropped(monkeypatch) -> None:
+    result, _ = plan(monkeypatch, "min_time", polish=True)
+    assert result.polish["violations_after"] == 7 and result.polish["kept"] is False
+    assert result.feasible and result.violations == 0
+    assert result.objective_value == pytest.approx(min(duration(c) for c in result.candidates if c.violations == 0))
+
+
+def test_min_effort_keeps_the_least_effort_feasible_plan(monkeypatch) -> None:
+    result, _ = plan(monkeypatch, "min_effort")
+    assert result.cem_iterations == 4 and result.feasible
+    feasible = [c for c in result.candidates if c.violations == 0]
+    best = max(feasible, key=lambda c: c.fitness)
+    assert result.objective_value == pytest.approx(integrated_squared_torque(result.trajectory))
+    assert all(-10.0 < c.fitness <= 0.0 for c in feasible)  # every feasible plan ranks above any violation
+    assert best.fitness == pytest.approx(-10 * result.objective_value / (result.objective_value + 1e5))
+
+
+def test_integrated_squared_torque_is_exact_for_linear_torques() -> None:
+    traj = fake_trajectory((planner_module.Phase(("left_foot",), 1.0), planner_module.Phase(("left_foot",), 2.0)), 0.0)
+    traj.tau[:, 6:] = 0.0
+    traj.tau[:, 6] = [0.0, 3.0, 3.0]  # one joint: ramp 0 -> 3 N m over 1 s, then 3 N m for 2 s
+    assert integrated_squared_torque(traj) == pytest.approx(3.0 + 18.0)  # int (3t)^2 dt + 9 * 2
+    traj.tau[:, 0:6] = 100.0  # base rows are not actuated
+    assert integrated_squared_torque(traj) == pytest.approx(21.0)
+
+
+def test_objective_fitness_scales() -> None:
+    traj = fake_trajectory((planner_module.Phase((), 2.5),), 20.0)
+    effort = integrated_squared_torque(traj)
+    assert Objective("min_time", -10.0, 1e5).fitness(2, traj) == pytest.approx(-22.5)
+    assert Objective("feasibility", -10.0, 1e5).fitness(2, traj) == -20.0
+    assert Objective("min_effort", -10.0, 1e5).fitness(0, traj) == pytest.approx(-10 * effort / (effort + 1e5))
+    assert Objective("min_effort", -10.0, 1e5).fitness(1, traj) == -10.0
+    with pytest.raises(PlanningError, match=r"allowed \['feasibility', 'min_time', 'min_effort'\]"):
+        Objective("fastest", -10.0, 1e5)
+
+
+# ---------------------------------------------------------------------------------------------
+# the request path: PlannerOptions.objective / phase_duration, progress message, derived sizes
+# ---------------------------------------------------------------------------------------------
+GROUND = {"name": "ground", "origin": [0, 0, 0], "normal": [0, 0, 1], "axis_u": [1, 0, 0], "half_length_u": 50.0,
+          "half_length_v": 50.0, "friction": 0.8, "allowed_end_effectors": ["left_foot", "right_foot"]}
+
+
+def rail(side: str, y: float, thickness: float) -> dict:
+    return {"name": f"{side}_rail", "origin": [2.0, y, 0.95], "normal": [0, 0, 1], "axis_u": [1, 0, 0],
+            "half_length_u": 5.0, "half_length_v": 0.01, "friction": 0.8, "thickness": thickness,
+            "allowed_end_effectors": [f"{side}_hand"]}
+
+
+def convert(surfaces=(), preset: str = "", goal=(0.3, 0.0, 0.0), **options):
+    from tocsd_ros.client import build_request
+    from tocsd_ros.ros.conversions import plan_request_from_msg
+
+    request = build_request(preset=preset, surfaces=list(surfaces), goal=list(goal), constrain_full_posture=True,
+                            options=options, validate=False)
+    return plan_request_from_msg(request)
+
+
+def test_objective_and_phase_duration_from_the_message() -> None:
+    assert convert(preset="flat").scenario.search.objective == "feasibility"  # "" = the scenario's
+    request = convert(preset="flat", objective="min_time", phase_duration=0.3)
+    assert request.scenario.search.objective == "min_time"
+    assert request.scenario.search.initial_log_duration == pytest.approx(math.log(0.3))
+    with pytest.raises(PlanningError) as info:
+        convert(preset="flat", objective="fastest")
+    assert info.value.code is ErrorCode.INVALID_REQUEST
+    assert "'fastest'" in info.value.message and "['feasibility', 'min_time', 'min_effort']" in info.value.message
+    with pytest.raises(PlanningError, match=r"phase_duration = 2.0 s; allowed 0.202..0.705 s"):
+        convert(preset="flat", phase_duration=2.0)
+
+
+def test_progress_message_carries_the_objective_value() -> None:
+    from tocsd_ros.ros.conversions import progress_msg
+
+    progress = Progress("p", 2, 9, 0, -4.2, True, 12.5, [], objective="min_time", best_objective=4.2)
+    msg = progress_msg(progress)
+    assert (msg.objective, msg.best_objective, msg.feasible_found) == ("min_time", 4.2, True)
+    progress.best_objective = None  # nothing feasible yet
+    assert progress_msg(progress).best_objective == -1.0
+
+
+def test_custom_requests_derive_free_phases_and_duration_from_the_task() -> None:
+    surfaces = [GROUND, rail("left", 0.45, 0.02), rail("right", -0.45, 0.02)]
+    quarter_period = 0.5 * math.pi * math.sqrt(1.01927 / 9.81)  # Talos leg: base 1.019 m above the soles
+    for goal, phases in (((0.3, 0, 0), 4), ((2.0, 0, 0), 10), ((3.0, 0, 0), 12), ((1.0, 0, 0.45), 8)):
+        search = convert(surfaces, goal=goal).scenario.search
+        assert search.free_phases == phases, goal  # 2 (swings per foot + 1)
+        assert math.exp(search.initial_log_duration) == pytest.approx(quarter_period, rel=1e-3)
+    assert convert(surfaces, goal=(2.0, 0, 0), free_phases=6).scenario.search.free_phases == 6  # given: kept
+    handrails = convert(preset="handrails", goal=(2.0, 0, 0)).scenario.search
+    assert (handrails.free_phases, handrails.initial_log_duration) == (10, -0.625)  # presets keep theirs
+
+
+def test_thin_surface_over_a_starting_body_is_refused_before_any_search() -> None:
+    from tocsd_ros.core.planner import check_start_clearance, fixed_phases
+
+    for thickness, refused in ((0.0, True), (0.02, False)):
+        request = convert([GROUND, rail("left", 0.45, thickness), rail("right", -0.45, thickness)], goal=(2, 0, 0))
+        leading, _ = fixed_phases(request.scenario, TALOS.ee_names)
+        if not refused:
+            check_start_clearance(TALOS, request.environment, leading[0])
+            continue
+        with pytest.raises(PlanningError) as info:
+            check_start_clearance(TALOS, request.environment, leading[0])
+        assert info.value.code is ErrorCode.INVALID_REQUEST
+        assert "'left_rail' has thickness 0" in info.value.message and "left_hand starts 0.168 m" in info.value.message
