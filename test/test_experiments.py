@@ -149,3 +149,26 @@ def test_committed_runs_hold_between_the_nodes_and_regenerate_the_report(tmp_pat
     committed = (COMMITTED / "README.md").read_text()
     regenerated = (docs / "README.md").read_text()
     assert regenerated.split("## Success rate", 1)[1] == committed.split("## Success rate", 1)[1]
+
+
+def test_variants_go_through_the_service_request_path() -> None:
+    from tocsd_ros.bench.experiments import custom_request
+    from tocsd_ros.core.errors import ErrorCode, PlanningError
+
+    variants = experiment_sets()["variants"].variants
+    assert len(variants) >= 12 and len({v.name for v in variants}) == len(variants)
+    kinds = {v.name.split("_")[0] for v in variants}
+    assert {"corridor", "step", "walk", "chimney"} <= kinds
+    issue = next(v for v in variants if v.name == "corridor_issue11")
+    request = custom_request(issue.task, seed=3, time_limit_s=50.0)
+    assert request.scenario.name == "custom" and request.environment.preset == ""
+    rails = {s.name: s for s in request.environment.surfaces}
+    assert rails["left_rail"].allowed_end_effectors == ("left_hand",) and rails["left_rail"].thickness == 0.02
+    assert rails["left_rail"].origin[1:].tolist() == [0.45, 0.95]
+    s = request.scenario.search
+    assert (s.seed, s.time_limit, s.free_phases) == (3, 50.0, 10)  # 2 m: 10 free phases, derived
+    assert request.goal.base_displacement == (2.0, 0.0, 0.0) and request.goal.constrain_full_posture
+    bad = {**issue.task, "options": {"objective": "fastest"}}
+    with pytest.raises(PlanningError) as info:
+        custom_request(bad, seed=1)
+    assert info.value.code is ErrorCode.INVALID_REQUEST and "min_time" in info.value.message

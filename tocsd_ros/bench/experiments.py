@@ -1,7 +1,8 @@
 """``tocsd bench experiments`` / ``tocsd bench report``: the paper's experiments (Sec. V, Fig. 3-4).
 
-``experiments`` runs a named set (one plan per seed 1..R through ``Planner().plan``, the node's API)
-and writes ``<results>/<set>[/<variant>]/seed_<k>/summary.json`` + ``plan.mcap``; finished runs are
+``experiments`` runs a named set (one plan per seed 1..R through ``Planner().plan``, the node's API;
+the ``variants`` set's custom tasks are built as a service client's ``PlanMotion`` request and converted
+by the node's own ``plan_request_from_msg``) and writes ``<results>/<set>[/<variant>]/seed_<k>/summary.json`` + ``plan.mcap``; finished runs are
 skipped, so an interrupted set resumes where it stopped. ``report`` aggregates summaries (from a
 results directory or from the committed ``docs/results/runs``) into ``docs/results/README.md``, two
 PNG figures and one JSON copy per run under ``docs/results/runs/<set>[/<variant>]/seed_<k>.json``.
@@ -29,11 +30,14 @@ ABLATION_FRACTIONS = (0.3, 0.5, 0.8)  # elites as a fraction of the population (
 
 @dataclass(frozen=True)
 class Variant:
-    """One configuration of a set; ``name`` is "" for sets with a single configuration."""
+    """One configuration of a set; ``name`` is "" for sets with a single configuration. With ``task`` (the
+    keys of a ``tocsd call`` task: robot, environment, goal, options) the run is that custom request,
+    and ``scenario`` / ``overrides`` are unused."""
     name: str
     scenario: str
     overrides: dict
     elite_fraction: float | None = None  # nominal fraction (ablation), recorded in the summary
+    task: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -66,6 +70,72 @@ def ablation_variants(population: int) -> tuple[Variant, ...]:
     return tuple(variants)
 
 
+# ---------------------------------------------------------------------------------------------
+# custom tasks (set "variants"): what a user would send, surfaces given in the request
+# ---------------------------------------------------------------------------------------------
+FEET, HANDS = ["left_foot", "right_foot"], ["left_hand", "right_hand"]
+
+
+def _patch(name: str, centre: Sequence[float], half_u: float, half_v: float, allowed: Sequence[str],
+           thickness: float = 0.0, normal: Sequence[float] = (0.0, 0.0, 1.0), friction: float = 0.8) -> dict:
+    return {"name": name, "origin": list(centre), "normal": list(normal), "axis_u": [1.0, 0.0, 0.0],
+            "half_length_u": half_u, "half_length_v": half_v, "friction": friction, "thickness": thickness,
+            "allowed_end_effectors": list(allowed)}
+
+
+def _ground() -> dict:
+    return _patch("ground", (0.0, 0.0, 0.0), 50.0, 50.0, FEET)
+
+
+def _task(surfaces: list[dict], goal: Sequence[float], full_posture: bool = True) -> dict:
+    return {"environment": {"preset": "", "surfaces": surfaces},
+            "goal": {"base_displacement": list(goal), "constrain_full_posture": full_posture}}
+
+
+def _corridor(spacing: float, height: float, distance: float, own_rail: bool = True) -> dict:
+    """Two solid 2 cm rails ``spacing`` apart, top at ``height``; each hand on its own rail or both on both."""
+    rails = [_patch(f"{side}_rail", (distance / 2 + 1.0, sign * spacing / 2, height), distance / 2 + 2.0, 0.01,
+                    [f"{side}_hand"] if own_rail else HANDS, thickness=0.02)
+             for side, sign in (("left", 1.0), ("right", -1.0))]
+    return _task([_ground(), *rails], (distance, 0.0, 0.0))
+
+
+def _step_up(rise: float, distance: float) -> dict:
+    """A solid platform of height ``rise`` from 0.3 m ahead on; end standing on it."""
+    top = _patch("platform", (0.3 + 1.0, 0.0, rise), 1.0, 1.0, FEET, thickness=rise)
+    return _task([_ground(), top], (distance, 0.0, rise))
+
+
+def _chimney_climb(width: float, dz: float) -> dict:
+    """Two vertical walls ``width`` apart (solid 5 cm slabs, mu 0.9) over the ground: climb ``dz`` from standing."""
+    walls = [_patch(f"{side}_wall", (0.0, sign * width / 2, 2.0), 1.0, 2.0, FEET + HANDS, thickness=0.05,
+                    normal=(0.0, -sign, 0.0), friction=0.9) for side, sign in (("left", 1.0), ("right", -1.0))]
+    return _task([_patch("ground", (0.0, 0.0, 0.0), 50.0, 50.0, FEET, friction=0.9), *walls], (0.0, 0.0, dz),
+                 full_posture=False)
+
+
+def variants() -> tuple[Variant, ...]:
+    """Custom tasks not tuned to any preset: corridors (spacing, height, distance, hand restrictions),
+    step-ups, walks, chimneys of other widths."""
+    tasks = {
+        "corridor_issue11": _corridor(0.9, 0.95, 2.0),  # higher and closer than the preset, own rails
+        "corridor_issue11_both_hands": _corridor(0.9, 0.95, 2.0, own_rail=False),
+        "corridor_preset_geometry": _corridor(1.0, 0.9, 2.0),
+        "corridor_low_0.8": _corridor(1.0, 0.8, 2.0),
+        "corridor_narrow_0.8": _corridor(0.8, 0.9, 1.5),
+        "corridor_long_3m": _corridor(1.0, 0.9, 3.0),
+        "corridor_short_1m": _corridor(0.9, 1.0, 1.0),
+        "step_up_0.10": _step_up(0.10, 0.6),
+        "step_up_0.15": _step_up(0.15, 0.6),
+        "walk_1m": _task([_ground()], (1.0, 0.0, 0.0)),
+        "walk_2m": _task([_ground()], (2.0, 0.0, 0.0)),
+        "side_step_0.3": _task([_ground()], (0.0, 0.3, 0.0)),
+        "chimney_1.0_dz0.3": _chimney_climb(1.0, 0.3),
+        "chimney_1.2_dz0.3": _chimney_climb(1.2, 0.3),
+    }
+    return tuple(Variant(name, "custom", {}, task=task) for name, task in tasks.items())
+
+
 def experiment_sets() -> dict[str, ExperimentSet]:
     from ..core.params import load_scenario
 
@@ -78,6 +148,7 @@ def experiment_sets() -> dict[str, ExperimentSet]:
         ExperimentSet("chimney-high", "Chimney, dz = 3 m", (Variant("", "chimney", _chimney(3.0)),),
                       PaperTarget(5, 10, 300.0, "5/10, chimney average about 300 s")),
         ExperimentSet("ablation", "Ablation: elites on chimney dz = 3 m", ablation_variants(population)),
+        ExperimentSet("variants", "Custom tasks through the service's request path", variants()),
         # Tiny budget: one real plan in seconds, for tests of the tooling.
         ExperimentSet("smoke", "Smoke test (flat, tiny budget)", (Variant("", "flat", {
             "search": {"population_size": 2, "elites": 1, "max_iterations": 1, "free_phases": 2},
@@ -150,6 +221,24 @@ def _write_json_atomic(path: Path, data: dict) -> None:
     tmp.replace(path)
 
 
+def custom_request(task: dict, seed: int, time_limit_s: float = 0.0) -> Any:
+    """A task as the node gets it: a client's ``PlanMotion`` request, converted by the node's own function
+    with the node's default options (``config/planner.yaml``)."""
+    from ..client import build_request
+    from ..ros.conversions import plan_request_from_msg
+    from ..ros.planner_node import OPTION_PARAMETERS, default_parameters
+
+    options = {**task.get("options", {}), "seed": seed}
+    if time_limit_s > 0:
+        options["time_limit"] = time_limit_s
+    environment = task.get("environment", {})
+    request = build_request(task.get("robot", ""), environment.get("preset", ""), environment.get("surfaces", ()),
+                            task.get("goal"), options=options, validate=False)
+    parameters = default_parameters()
+    return plan_request_from_msg(request, parameters["default_robot"],
+                                 {name: parameters[name] for name in OPTION_PARAMETERS})
+
+
 def run_one(planner: Any, set_name: str, variant: Variant, seed: int, directory: Path, workers: int | None,
             machine: dict, software: dict, on_progress: Any = None, time_limit_s: float = 0.0) -> dict:
     """Plan one seed and write its summary.json and plan.mcap; returns the summary."""
@@ -157,7 +246,10 @@ def run_one(planner: Any, set_name: str, variant: Variant, seed: int, directory:
     from ..core.planner import request_for_scenario
     from ..ros.recorder import write_plan
 
-    request = request_for_scenario(variant.scenario, _search_overrides(variant, seed, workers, time_limit_s))
+    if variant.task is not None:
+        request = custom_request(variant.task, seed, time_limit_s)
+    else:
+        request = request_for_scenario(variant.scenario, _search_overrides(variant, seed, workers, time_limit_s))
     reports: list = []
 
     def collect(report: Any) -> None:
@@ -174,6 +266,7 @@ def run_one(planner: Any, set_name: str, variant: Variant, seed: int, directory:
     summary = result.summary()
     summary.update(experiment=set_name, variant=variant.name, elite_fraction=variant.elite_fraction,
                    goal=list(request.goal.base_displacement), hyperparameters=scenario_to_dict(request.scenario),
+                   task=variant.task,
                    machine=machine, versions=software, recording=recording.name)
     _write_json_atomic(directory / SUMMARY_NAME, summary)
     return summary
