@@ -149,6 +149,8 @@ def experiment_sets() -> dict[str, ExperimentSet]:
                       PaperTarget(5, 10, 300.0, "5/10, chimney average about 300 s")),
         ExperimentSet("ablation", "Ablation: elites on chimney dz = 3 m", ablation_variants(population)),
         ExperimentSet("variants", "Custom tasks through the service's request path", variants()),
+        ExperimentSet("vault", "Vault over a 0.65 m box (Talos)", (Variant("", "vault", {}),)),
+        ExperimentSet("stairs", "Three 0.1 m steps up (Talos)", (Variant("", "stairs", {}),)),
         # Tiny budget: one real plan in seconds, for tests of the tooling.
         ExperimentSet("smoke", "Smoke test (flat, tiny budget)", (Variant("", "flat", {
             "search": {"population_size": 2, "elites": 1, "max_iterations": 1, "free_phases": 2},
