@@ -164,7 +164,7 @@ def test_objective_and_phase_duration_from_the_message() -> None:
     with pytest.raises(PlanningError) as info:
         convert(preset="flat", objective="fastest")
     assert info.value.code is ErrorCode.INVALID_REQUEST
-    assert "'fastest'" in info.value.message and "['feasibility', 'min_time', 'min_effort']" in info.value.message
+    assert "options.objective = 'fastest'" in info.value.message and "['feasibility', 'min_time', 'min_effort']" in info.value.message
     with pytest.raises(PlanningError, match=r"phase_duration = 2.0 s; allowed 0.202..0.705 s"):
         convert(preset="flat", phase_duration=2.0)
 

@@ -27,9 +27,9 @@ from .result import Trajectory
 OBJECTIVES = ("feasibility", "min_time", "min_effort")
 
 
-def validate_objective(name: str) -> None:
+def validate_objective(name: str, where: str = "objective") -> None:
     if name not in OBJECTIVES:
-        raise PlanningError(ErrorCode.INVALID_REQUEST, f"objective = {name!r}; allowed {list(OBJECTIVES)}")
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"{where} = {name!r}; allowed {list(OBJECTIVES)}")
 
 
 def integrated_squared_torque(trajectory: Trajectory) -> float:

@@ -182,7 +182,7 @@ def _overrides(options: Mapping[str, Any], defaults: Mapping[str, Any], base: Se
     if options["use_seed"]:
         overrides["search"]["seed"] = int(options["seed"])
     if options["objective"]:
-        validate_objective(options["objective"])
+        validate_objective(options["objective"], "options.objective")
         overrides["search"]["objective"] = options["objective"]
     phase_duration = float(options["phase_duration"])
     if phase_duration < 0:
