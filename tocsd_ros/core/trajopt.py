@@ -640,13 +640,16 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
         exceeded = exceeded_limits(continuous_check(robot, environment, trajectory), settings)
         if exceeded:  # feasible at the nodes only: not a motion a controller could follow
             groups, violations = {"continuous_time": len(exceeded)}, len(exceeded)
-            left = budget - solve_stats.iterations
-            if stop_when_feasible and left > 0:
-                # The first feasible iterate is barely so; optimising on from it smooths the motion.
-                return _optimise_on(environment, goal, schedule, settings, robot_name, left, warm, penalty,
-                                    None if time_limit_s is None else time_limit_s - solve_time, solve_stats)
-    return TrajOptResult(violations=violations, fitness=penalty * violations, violated_groups=groups,
-                         stats=solve_stats, trajectory=trajectory, warm_start=warm)
+    result = TrajOptResult(violations=violations, fitness=penalty * violations, violated_groups=groups,
+                           stats=solve_stats, trajectory=trajectory, warm_start=warm)
+    left = budget - solve_stats.iterations
+    if "continuous_time" in groups and stop_when_feasible and left > 0:
+        # The first feasible iterate is barely so; optimising on from it smooths the motion (kept only if
+        # it ends better: Ipopt first pushes the start off its bounds, and the time left may be short).
+        more = _optimise_on(environment, goal, schedule, settings, robot_name, left, warm, penalty,
+                            None if time_limit_s is None else time_limit_s - solve_time, solve_stats)
+        return more if more.violations < violations else dataclasses.replace(result, stats=more.stats)
+    return result
 
 
 def _optimise_on(environment: Environment, goal: TaskGoal, schedule: ContactSchedule, settings: TrajOptSettings,
