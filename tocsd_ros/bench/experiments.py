@@ -2,10 +2,11 @@
 
 ``experiments`` runs a named set (one plan per seed 1..R through ``Planner().plan``, the node's API;
 the ``variants`` set's custom tasks are built as a service client's ``PlanMotion`` request and converted
-by the node's own ``plan_request_from_msg``) and writes ``<results>/<set>[/<variant>]/seed_<k>/summary.json`` + ``plan.mcap``; finished runs are
-skipped, so an interrupted set resumes where it stopped. ``report`` aggregates summaries (from a
-results directory or from the committed ``docs/results/runs``) into ``docs/results/README.md``, two
-PNG figures and one JSON copy per run under ``docs/results/runs/<set>[/<variant>]/seed_<k>.json``.
+by the node's own ``plan_request_from_msg``) and writes
+``<results>/<set>[/<variant>]/seed_<k>/summary.json`` + ``plan.mcap``; finished runs are skipped, so
+an interrupted set resumes where it stopped. ``report`` aggregates summaries (from a results directory
+or from the committed ``docs/results/runs``) into ``docs/results/README.md``, two PNG figures and one
+JSON copy per run under ``docs/results/runs/<set>[/<variant>]/seed_<k>.json``.
 """
 from __future__ import annotations
 

@@ -28,8 +28,8 @@ from .result import PhysicsCheck, TrajOptResult, Trajectory
 from .robot import RobotModel, load_robot
 from .sizing import sized_for_task
 from .schedule import ContactSchedule, Phase, contact_codes, decode_member, phase_from_dict, schedule_to_dicts
-from .trajopt import (GUARD_MARGIN, assign_surfaces, ensure_compiled, initial_configuration, interrupt_running_solves,
-                      solve_schedule)
+from .trajopt import (assign_surfaces, clearance_active, ensure_compiled, initial_configuration,
+                      interrupt_running_solves, solve_schedule)
 from .verify import physics_check
 from .workers import CandidateExecutor, EvalFailure, add_interrupt_hook, make_executor
 
@@ -165,13 +165,14 @@ def check_start_clearance(robot: RobotModel, environment: Environment, first_pha
     start = (first_phase or Phase((), 1.0),)
     assignment, _ = assign_surfaces(robot, environment, start, ee_initial, np.zeros(3))
     bodies = robot.body_positions(initial_configuration(robot, environment, assignment))
+    touching = assignment[0][:, None] == np.arange(len(environment.surfaces))
+    guarded = clearance_active(robot, environment, bodies, touching)  # the TO's own rule
     for k, srf in enumerate(environment.surfaces):
         if srf.is_solid:
             continue
-        for name, point, radius, owner in zip(robot.body_names, bodies, robot.body_radii, robot.body_owner):
+        for b, (name, point, radius) in enumerate(zip(robot.body_names, bodies, robot.body_radii)):
             height = srf.local_coordinates(point)[2]
-            touching = owner >= 0 and assignment[0, owner] == k
-            if not touching and srf.covers(point, GUARD_MARGIN) and height < radius - START_TOLERANCE:
+            if guarded[b, k] and height < radius - START_TOLERANCE:
                 raise PlanningError(ErrorCode.INVALID_REQUEST, (
                     f"surface {srf.name!r} has thickness 0 (a half-space: nothing may go below its patch) but "
                     f"the robot's {name} starts {radius - height:.3f} m too low under it; give the surface its "

@@ -371,7 +371,7 @@ def variable_bounds(robot: RobotModel, goal: TaskGoal, layout: Layout, base_par:
     return lbx, ubx
 
 
-def _clearance_active(robot: RobotModel, environment: Environment, home: np.ndarray,
+def clearance_active(robot: RobotModel, environment: Environment, home: np.ndarray,
                       touching: np.ndarray) -> np.ndarray:
     """(B, S) pairs kept apart: every body against every solid, and against a thin surface whose patch
     covers the body's home point; never a limb against the surface its end-effector touches."""
@@ -424,10 +424,10 @@ def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoa
         equal(rows["touchdown"][k, i])
     touching_node = nodes.node_surface[:, :, None] == np.arange(n_s)  # (K+1, E, S)
     for k in range(1, len(nodes.times)):
-        active = _clearance_active(robot, environment, nodes.home[k], touching_node[k])
+        active = clearance_active(robot, environment, nodes.home[k], touching_node[k])
         lbg[rows["clearance"][k, :, :n_s][active]] = 0.0
     for k in range(len(nodes.times) - 1):
-        active = _clearance_active(robot, environment, nodes.home_mid[k], touching_node[k] | touching_node[k + 1])
+        active = clearance_active(robot, environment, nodes.home_mid[k], touching_node[k] | touching_node[k + 1])
         lbg[rows["clearance_mid"][k, :, :n_s][active]] = 0.0
     equal(rows["goal_position"])
     if goal.constrain_full_posture:

@@ -24,8 +24,8 @@ from .continuous import (DEFAULT_STEP_S, FIRST_ORDER_HOLD, ZERO_ORDER_HOLD, cont
                          external_forces, velocity_increment)
 from .environment import Environment
 from .result import PhysicsCheck, Trajectory
-from .transcription import friction_pyramid
 from .robot import RobotModel
+from .transcription import friction_pyramid
 
 
 def _pyramid_violation(surface_normal: np.ndarray, axis_u: np.ndarray, axis_v: np.ndarray, mu: float,
