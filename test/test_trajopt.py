@@ -94,6 +94,38 @@ def test_count_violations_on_hand_made_arrays() -> None:
     assert not x_mask.any()
 
 
+
+def test_intervals_follow_the_phase_durations(robot: RobotModel) -> None:
+    """The scenario's interval budget is fixed; a candidate shares it so that its coarsest step is as
+    fine as it can be (at least two intervals a phase)."""
+    ee = robot.ee_names
+    settings = TrajOptSettings(nodes_per_free_phase=6, fixed_phase_dt=0.1)
+    fixed = phase_from_dict({"end_effectors": ["left_foot", "right_foot"], "duration": 0.3}, ee, fixed=True)
+    short, long = make_phase(["left_foot"], 0.2, ee), make_phase(["right_foot"], 0.7, ee)
+    schedule = (fixed, short, long, short, long, fixed)
+    counts = trajopt.intervals_for(schedule, settings)
+    assert sum(counts) == trajopt.interval_budget(schedule, settings) == 3 + 4 * 6 + 3
+    steps = np.array([p.duration for p in schedule]) / np.array(counts)
+    assert min(counts) >= trajopt.MIN_INTERVALS_PER_PHASE
+    assert steps.max() <= 2.6 / 30 * 1.5  # nearly uniform (total 2.6 s over 30 intervals)
+    # taking an interval from any phase with more than the minimum makes some step coarser
+    for j, c in enumerate(counts):
+        if c > trajopt.MIN_INTERVALS_PER_PHASE:
+            fewer = np.array(counts)
+            fewer[j] -= 1
+            assert (np.array([p.duration for p in schedule]) / fewer).max() >= steps.max()
+    # the budget depends on the phases, not on the sampled durations
+    assert trajopt.interval_budget((fixed, long, long, long, long, fixed), settings) == sum(counts)
+
+
+def test_band_is_tightened_only_for_a_residual_above_its_limit() -> None:
+    settings = TrajOptSettings(midpoint_wrench_band=0.08, limit_base_force_mg=0.1)
+    assert trajopt.tightened_band(settings, 0.09) is settings
+    tighter = trajopt.tightened_band(settings, 0.125)
+    assert tighter.midpoint_wrench_band == pytest.approx(0.08 * trajopt.BAND_SAFETY * 0.1 / 0.125)
+    assert dataclasses.replace(tighter, midpoint_wrench_band=0.08) == settings
+
+
 # --- solves ---------------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
@@ -196,9 +228,12 @@ def test_reused_solver(walk_other: TrajOptResult, walk_tangent: TrajOptResult, r
     a, b = walk_tangent.trajectory, walk_other.trajectory
     assert b.duration == pytest.approx(1.95)
     assert not np.allclose(a.times, b.times)
-    # the swing order is swapped: the contact matrices differ exactly in the feet columns swapped
-    assert not np.array_equal(a.contact, b.contact)
-    assert np.array_equal(a.contact[:, [1, 0]], b.contact[:, :2])
+    # the swing order is swapped: phase by phase, the feet's contacts are exchanged
+    swap = {"left_foot": "right_foot", "right_foot": "left_foot"}
+    assert [{swap[c] for c in p.contacts} for p in a.schedule] == [set(p.contacts) for p in b.schedule]
+    # one node budget, shared by duration: b's longer single supports get more of the nodes
+    single = [int(np.sum(t.contact[:, :2].sum(axis=1) == 1)) for t in (a, b)]
+    assert single[1] > single[0]
     assert_physical(physics_check(robot, flat, b), robot)
 
 

@@ -14,7 +14,7 @@ from tocsd_ros.core.transcription import FAMILIES, ProblemShape, build_nlp
 @pytest.fixture(scope="module")
 def problem():
     robot = load_robot("talos")
-    nlp, derivatives, layout = build_nlp(robot, ProblemShape("talos", "tangent", (1, 2), 4))
+    nlp, derivatives, layout = build_nlp(robot, ProblemShape("talos", "tangent", 3, 4))
     return nlp, derivatives, layout
 
 

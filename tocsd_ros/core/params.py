@@ -86,7 +86,9 @@ class TrajOptSettings:
     # |floating-base force and moment| / (m g) allowed at interval midpoints. A band, not zero: an exact
     # midpoint row is the average of its two node rows up to O(h^2), and that near-dependent Jacobian
     # kept Ipopt at 1e5 regularisation (a feasible handrail gait stayed 1 682 violations away after 150
-    # iterations). 0.08 held the 1 ms residual to 0.071 m g on that gait (37 iterations).
+    # iterations). 0.08 held the 1 ms residual to 0.071 m g on that gait (37 iterations); a candidate
+    # whose residual still peaks above limit_base_force_mg is optimised on with a tighter band
+    # (trajopt.tightened_band).
     midpoint_wrench_band: float = 0.08
     # A candidate counts as feasible only if its motion also holds between the nodes (integrated at 1 ms,
     # core/continuous.py): stance slip, penetration and node defect (m), base force residual (m g).

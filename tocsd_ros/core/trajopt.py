@@ -1,8 +1,8 @@
 """Solve one contact schedule: set a cached, built-once NLP up for a candidate, run Ipopt, judge it.
 
 ``solve_schedule`` is what a worker runs. Per process, one solver is built per ``ProblemShape`` (robot,
-parameterisation, intervals per phase, number of surfaces) and reused for every candidate of that
-shape: the candidate only changes parameters (phase steps, contact-slot geometry, goal), bounds
+parameterisation, number of intervals, number of surfaces) and reused for every candidate of that
+shape: the candidate only changes parameters (interval steps, contact-slot geometry, goal), bounds
 (which constraints and forces are active) and the initial guess.
 
 Surface choice (stated, not searched): a phase may pin the surface per end-effector (fixed phases of
@@ -11,9 +11,13 @@ to the allowed surface nearest to the end-effector's *reference point* at the ph
 reference point starts at the end-effector's initial position, follows the base's reference motion
 (straight line from start to goal), and is re-anchored onto each assigned surface.
 
-Node counts: a fixed phase gets ``round(duration / fixed_phase_dt)`` intervals, a searched phase
-``nodes_per_free_phase`` (the step then follows the sampled duration: with the scenario's longest
-phase over that count as the coarsest step), so every candidate of a scenario has one shape.
+Node counts follow the durations within a fixed total: a scenario's interval budget is
+``round(duration / fixed_phase_dt)`` per fixed phase plus ``nodes_per_free_phase`` per searched phase
+(the same for every candidate, hence one shape), and a candidate hands those intervals out to its
+phases one at a time, each to the phase whose step is then the coarsest (at least two a phase, so a
+contact has a loaded node). The steps are then nearly uniform: a 0.7 s phase no longer gets the same
+six intervals as a 0.2 s one (h = 0.117 s against the paper's 0.05 s; measured: a finger 2.6 cm into a
+rail between nodes).
 
 Contacts on the nodes (first-order-hold forces): a stance covers the intervals of its phases; its
 first node (touchdown) puts the point on the surface patch at rest, every stance interval keeps the
@@ -174,9 +178,24 @@ def release_freed_memory() -> None:
         pass
 
 
+MIN_INTERVALS_PER_PHASE = 2  # a stance of one interval carries no force (it ramps from and to zero)
+
+
+def interval_budget(schedule: ContactSchedule, settings: TrajOptSettings) -> int:
+    """Intervals of the NLP for this schedule: fixed by the scenario, not by the sampled durations."""
+    return int(sum(max(1, round(p.duration / settings.fixed_phase_dt)) if p.fixed else settings.nodes_per_free_phase
+                   for p in schedule))
+
+
 def intervals_for(schedule: ContactSchedule, settings: TrajOptSettings) -> tuple[int, ...]:
-    return tuple(max(1, round(p.duration / settings.fixed_phase_dt)) if p.fixed else settings.nodes_per_free_phase
-                 for p in schedule)
+    """Intervals per phase: the budget handed out so that the coarsest step is as fine as it can be."""
+    durations = np.array([p.duration for p in schedule], float)
+    total = interval_budget(schedule, settings)
+    floor = MIN_INTERVALS_PER_PHASE if total >= MIN_INTERVALS_PER_PHASE * len(schedule) else 1
+    counts = np.full(len(schedule), floor)
+    for _ in range(total - int(counts.sum())):
+        counts[int(np.argmax(durations / counts))] += 1
+    return tuple(int(c) for c in counts)
 
 
 def surface_slots(environment: Environment) -> int:
@@ -187,7 +206,7 @@ def surface_slots(environment: Environment) -> int:
 
 def shape_for(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
               settings: TrajOptSettings) -> ProblemShape:
-    return ProblemShape(robot.name, settings.parameterization, intervals_for(schedule, settings),
+    return ProblemShape(robot.name, settings.parameterization, interval_budget(schedule, settings),
                         surface_slots(environment))
 
 
@@ -210,7 +229,7 @@ def ensure_compiled(robot: RobotModel, environment: Environment, settings: TrajO
     marker = cache_dir() / f"ready_{digest.hexdigest()[:20]}"
     if marker.exists():
         return
-    build_nlp(robot, ProblemShape(robot.name, settings.parameterization, (1,), surface_slots(environment)),
+    build_nlp(robot, ProblemShape(robot.name, settings.parameterization, 1, surface_slots(environment)),
               compile_functions)
     release_freed_memory()
     marker.touch()
@@ -281,7 +300,8 @@ class CandidateNodes:
     nodes carry the contact geometry, but with first-order-hold forces their force must be zero (the
     force ramps up over the first stance interval and down over the last)."""
     times: np.ndarray  # (K+1,)
-    dt: np.ndarray  # (n_phases,) step of each phase
+    dt: np.ndarray  # (K,) step of each interval
+    interval_phase: np.ndarray  # (K,) phase of each interval
     interval_surface: np.ndarray  # (K, E) surface index per interval, -1 = free
     node_surface: np.ndarray  # (K+1, E) surface index per node, -1 = free
     targets: np.ndarray  # (n_phases, E, 3) contact points aimed at by the initial guess
@@ -331,14 +351,15 @@ class CandidateNodes:
 
 
 def candidate_nodes(robot: RobotModel, environment: Environment, goal: TaskGoal, schedule: ContactSchedule,
-                    layout: Layout, shape: ProblemShape) -> CandidateNodes:
-    dt = np.array([p.duration for p in schedule]) / np.array(shape.intervals_per_phase)
-    times = np.concatenate([[0.0], np.cumsum(dt[layout.interval_phase])])
+                    counts: tuple[int, ...]) -> CandidateNodes:
+    interval_phase = np.repeat(np.arange(len(schedule)), counts)
+    dt = (np.array([p.duration for p in schedule]) / np.array(counts))[interval_phase]
+    times = np.concatenate([[0.0], np.cumsum(dt)])
     displacement = np.asarray(goal.base_displacement, float)
     ee_initial = np.array([m.translation for m in robot.frame_placements(robot.reference_q)])
     assignment, targets = assign_surfaces(robot, environment, schedule, ee_initial, displacement)
     q0 = initial_configuration(robot, environment, assignment)
-    interval_surface = assignment[layout.interval_phase]
+    interval_surface = assignment[interval_phase]
     node_surface = np.vstack([interval_surface, interval_surface[-1:]])
     node_surface[1:] = np.where(node_surface[1:] >= 0, node_surface[1:], interval_surface)
     bodies0 = robot.body_positions(q0)
@@ -348,7 +369,7 @@ def candidate_nodes(robot: RobotModel, environment: Environment, goal: TaskGoal,
     q_final = q0.copy()
     q_final[0:3] += displacement
     n_ee = len(robot.end_effectors)
-    return CandidateNodes(times, dt, interval_surface, node_surface, targets, q0, displacement, home, home_mid,
+    return CandidateNodes(times, dt, interval_phase, interval_surface, node_surface, targets, q0, displacement, home, home_mid,
                           bodies0[:n_ee], robot.body_positions(q_final)[:n_ee])
 
 
@@ -493,7 +514,10 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
                     warm_start: dict | None = None) -> dict:
     """Parameters, bounds and initial guess of one candidate, plus what extraction needs."""
     base_par = PARAMETERIZATIONS[shape.parameterization]
-    nodes = candidate_nodes(robot, environment, goal, schedule, layout, shape)
+    counts = intervals_for(schedule, settings)
+    if sum(counts) != shape.n_intervals:
+        raise ValueError(f"the schedule needs {sum(counts)} intervals; the problem has {shape.n_intervals}")
+    nodes = candidate_nodes(robot, environment, goal, schedule, counts)
     lbx, ubx = variable_bounds(robot, goal, layout, base_par, nodes)
     lbg, ubg = constraint_bounds(robot, environment, goal, layout, nodes, settings.midpoint_wrench_band)
     args = {"p": parameters(environment, settings, layout, shape, nodes), "lbx": lbx, "ubx": ubx,
@@ -508,18 +532,18 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
             q_final = nodes.q0.copy()
             q_final[0:3] += nodes.displacement
         base_line = nodes.q0[0:3] + np.outer(nodes.times / nodes.times[-1], nodes.displacement)
-        configurations = kinematic_guess(robot, nodes.q0, base_line, node_targets(environment, layout, nodes), q_final)
+        configurations = kinematic_guess(robot, nodes.q0, base_line, node_targets(environment, nodes), q_final)
         args["x0"] = np.clip(initial_guess(environment, layout, base_par, robot, configurations, nodes), lbx, ubx)
     return {"args": args, "nodes": nodes}
 
 
-def node_targets(environment: Environment, layout: Layout, nodes: CandidateNodes) -> np.ndarray:
+def node_targets(environment: Environment, nodes: CandidateNodes) -> np.ndarray:
     """(K+1, E, 3) where the initial guess puts each end-effector: on its stance's contact point, and on
     an arc between the lift-off point and the next contact point while it swings (NaN: before its
     first and after its last contact)."""
     n_nodes, n_ee = nodes.node_surface.shape
     out = np.full((n_nodes, n_ee, 3), np.nan)
-    phase = np.append(layout.interval_phase, layout.interval_phase[-1])
+    phase = np.append(nodes.interval_phase, nodes.interval_phase[-1])
     for i in range(n_ee):
         stance = nodes.in_contact[:, i]
         for k in np.nonzero(stance)[0]:
@@ -636,20 +660,38 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
                                     x, g, setup["nodes"])
     groups = _violated_groups(layout, g_mask, x_mask)
     warm = {"x": x, "lam_x": lam_x, "lam_g": lam_g}
+    continuation = settings
     if violations == 0:
-        exceeded = exceeded_limits(continuous_check(robot, environment, trajectory), settings)
+        between = continuous_check(robot, environment, trajectory)
+        exceeded = exceeded_limits(between, settings)
         if exceeded:  # feasible at the nodes only: not a motion a controller could follow
             groups, violations = {"continuous_time": len(exceeded)}, len(exceeded)
+            continuation = tightened_band(settings, between["ct_base_force_residual_max"])
     result = TrajOptResult(violations=violations, fitness=penalty * violations, violated_groups=groups,
                            stats=solve_stats, trajectory=trajectory, warm_start=warm)
     left = budget - solve_stats.iterations
     if "continuous_time" in groups and stop_when_feasible and left > 0:
         # The first feasible iterate is barely so; optimising on from it smooths the motion (kept only if
         # it ends better: Ipopt first pushes the start off its bounds, and the time left may be short).
-        more = _optimise_on(environment, goal, schedule, settings, robot_name, left, warm, penalty,
+        more = _optimise_on(environment, goal, schedule, continuation, robot_name, left, warm, penalty,
                             None if time_limit_s is None else time_limit_s - solve_time, solve_stats)
         return more if more.violations < violations else dataclasses.replace(result, stats=more.stats)
     return result
+
+
+BAND_SAFETY = 0.8
+
+
+def tightened_band(settings: TrajOptSettings, force_residual_mg: float) -> TrajOptSettings:
+    """Settings whose midpoint band would bring a base force residual that peaked at ``force_residual_mg``
+    between the nodes below its limit (the peak scales with the band; a margin for the quarter points the
+    midpoint does not see). A tight band from the start slows Ipopt down (measured on a diagonal handrail
+    gait: 37 iterations at 0.08 m g, not converged in 150 at 0.05), so it is tightened only where a
+    feasible candidate needs it; the rows' bounds change, the built solver stays."""
+    if force_residual_mg <= settings.limit_base_force_mg:
+        return settings
+    band = settings.midpoint_wrench_band * BAND_SAFETY * settings.limit_base_force_mg / force_residual_mg
+    return dataclasses.replace(settings, midpoint_wrench_band=band)
 
 
 def _optimise_on(environment: Environment, goal: TaskGoal, schedule: ContactSchedule, settings: TrajOptSettings,

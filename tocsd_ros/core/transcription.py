@@ -8,9 +8,10 @@ Continuous-time model (what a controller executes): the accelerations ``a`` and 
     v_{k+1} = v_k + h (a_k + a_{k+1}) / 2,      q_{k+1} = q_k (+) (h v_k + h^2 (a_k / 3 + a_{k+1} / 6)),
 
 (the free-flyer part is the first Magnus term of the same increment, exact up to O(h^3 |v||a|)), and a
-quintic through (q, v, a) at the nodes reproduces the planned motion. Phase ``j`` has a fixed number of
-intervals; its duration enters as the parameter ``h_j`` so every candidate of a scenario shares one
-built solver.
+quintic through (q, v, a) at the nodes reproduces the planned motion. Every interval's step ``h_k`` is a
+parameter, so the NLP's shape is only its number of intervals: how a candidate's phases share them
+(``trajopt.intervals_for``) is set per candidate, and every candidate of a scenario shares one built
+solver.
 
 Per node ``k`` the variables are the state ``x_k`` (base, joints, velocity) and the controls
 ``u_k`` (acceleration, one 3D force per end-effector in units of the robot's weight), ordered
@@ -213,12 +214,8 @@ class ProblemShape:
     """Everything that changes the NLP's structure; candidates of one shape share a built solver."""
     robot: str
     parameterization: str
-    intervals_per_phase: tuple[int, ...]
+    n_intervals: int
     n_surfaces: int
-
-    @property
-    def n_intervals(self) -> int:
-        return int(sum(self.intervals_per_phase))
 
 
 @dataclass(frozen=True)
@@ -271,13 +268,12 @@ class Layout:
     acceleration: np.ndarray  # (K+1, nv)
     force: np.ndarray       # (K+1, E, 3)
     rows: dict[str, np.ndarray]
-    p_dt: np.ndarray          # (n_phases,)
+    p_dt: np.ndarray          # (K,) step of each interval
     p_slot: np.ndarray        # (K+1, E, 14)
     p_surface: np.ndarray     # (S, 13)
     p_goal: np.ndarray        # (12,) position 3 + rotation 9 (column-major)
     p_reference_joints: np.ndarray  # (nj,)
-    p_weights: np.ndarray     # (5,)
-    interval_phase: np.ndarray  # (K,) phase index of each interval
+    p_weights: np.ndarray     # (N_WEIGHTS,)
 
 
 class _Counter:
@@ -511,7 +507,7 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, compiler: Compiler | None 
     # at the end of a solve), which a compiled function cannot do.
     functions = interpreted if compiler is None else compiler(
         {k: v for k, v in interpreted.items() if k not in ("stage_fg", "terminal_g")})
-    n_int, n_phases = shape.n_intervals, len(shape.intervals_per_phase)
+    n_int = shape.n_intervals
     w = s.node_width
     node_off = w * np.arange(n_int + 1)
     base = node_off[:, None] + np.arange(s.nb)
@@ -526,12 +522,11 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, compiler: Compiler | None 
     g_off = per_stage * np.arange(n_int)[:, None]
 
     pc = _Counter()
-    p_dt, p_slot, p_surface = pc.take(n_phases), pc.take(n_int + 1, s.n_ee, N_SLOT), pc.take(s.n_s, N_SURFACE)
+    p_dt, p_slot, p_surface = pc.take(n_int), pc.take(n_int + 1, s.n_ee, N_SLOT), pc.take(s.n_s, N_SURFACE)
     p_goal, p_ref, p_w = pc.take(12), pc.take(s.nj), pc.take(N_WEIGHTS)
-    interval_phase = np.repeat(np.arange(n_phases), shape.intervals_per_phase)
 
     z_index = node_off[:n_int, None] + np.arange(2 * w)
-    ps_index = np.array([np.concatenate([[p_dt[interval_phase[k]]], p_slot[k].ravel(), p_surface.ravel(), p_ref, p_w])
+    ps_index = np.array([np.concatenate([[p_dt[k]], p_slot[k].ravel(), p_surface.ravel(), p_ref, p_w])
                          for k in range(n_int)])
     pt_index = np.concatenate([p_slot[n_int].ravel(), p_surface.ravel(), p_goal])
 
@@ -580,5 +575,5 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, compiler: Compiler | None 
     layout = Layout(
         n_x=n_x, n_g=n_g, n_p=pc.n, base=base, joints=joints, velocity=velocity, acceleration=acceleration,
         force=force, rows=rows, p_dt=p_dt, p_slot=p_slot, p_surface=p_surface, p_goal=p_goal,
-        p_reference_joints=p_ref, p_weights=p_w, interval_phase=interval_phase)
+        p_reference_joints=p_ref, p_weights=p_w)
     return {"x": x, "p": p, "f": f, "g": g}, derivatives, layout
