@@ -327,10 +327,13 @@ def _collision_spheres(robot: str, model: pin.Model, specs: list[Mapping[str, An
     return tuple(spheres)
 
 
-@functools.lru_cache(maxsize=8)
 def load_robot(name: str | None = None) -> RobotModel:
     """Load ``config/robots/<name>.yaml`` (None: the default robot). Cached: a worker loads each robot once."""
-    name = default_robot() if name is None else name
+    return _load_robot(default_robot() if name is None else name)
+
+
+@functools.lru_cache(maxsize=8)
+def _load_robot(name: str) -> RobotModel:
     spec = robot_description(name)
     urdf, root = find_robot_file(spec["urdf"])
     model = pin.buildModelFromUrdf(str(urdf), pin.JointModelFreeFlyer())

@@ -514,10 +514,7 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
                     warm_start: dict | None = None) -> dict:
     """Parameters, bounds and initial guess of one candidate, plus what extraction needs."""
     base_par = PARAMETERIZATIONS[shape.parameterization]
-    counts = intervals_for(schedule, settings)
-    if sum(counts) != shape.n_intervals:
-        raise ValueError(f"the schedule needs {sum(counts)} intervals; the problem has {shape.n_intervals}")
-    nodes = candidate_nodes(robot, environment, goal, schedule, counts)
+    nodes = candidate_nodes(robot, environment, goal, schedule, intervals_for(schedule, settings))
     lbx, ubx = variable_bounds(robot, goal, layout, base_par, nodes)
     lbg, ubg = constraint_bounds(robot, environment, goal, layout, nodes, settings.midpoint_wrench_band)
     args = {"p": parameters(environment, settings, layout, shape, nodes), "lbx": lbx, "ubx": ubx,

@@ -33,7 +33,7 @@ from ..core.params import (Scenario, SearchSettings, TaskGoal, known_scenarios, 
                            validate_goal)
 from ..core.planner import PlanRequest, PlanResult, Progress
 from ..core.result import Trajectory
-from ..core.robot import default_robot, known_robots, load_robot
+from ..core.robot import default_robot, load_robot, robot_description
 from ..core.sizing import sized_for_task
 from . import messages
 
@@ -218,8 +218,7 @@ def plan_request_from_msg(request: Any, robot_if_unnamed: str | None = None,
     Raises PlanningError (UNKNOWN_ROBOT, UNKNOWN_ENVIRONMENT or INVALID_REQUEST) before any work."""
     fields = msg_to_dict(request)
     robot_name = fields["robot"] or robot_if_unnamed or default_robot()
-    if robot_name not in known_robots():
-        raise PlanningError(ErrorCode.UNKNOWN_ROBOT, f"unknown robot {robot_name!r}; known robots: {known_robots()}")
+    robot_description(robot_name)  # UNKNOWN_ROBOT, naming the known ones
     preset = fields["environment"]["preset"]
     if preset and preset not in known_presets():
         raise PlanningError(ErrorCode.UNKNOWN_ENVIRONMENT, f"unknown environment preset {preset!r}; known presets: "
