@@ -1,4 +1,6 @@
-"""Compile per-interval CasADi functions to a shared library once, cached on disk by content hash.
+"""Compile per-interval CasADi functions to a shared library once, cached on disk by content hash;
+record, per formulation, which libraries and sparsity patterns it uses, so a later process loads them
+without differentiating anything.
 
 The per-interval derivative functions are evaluated about 50 x (number of intervals) times per
 candidate; compiled with gcc -O1 they run several times faster than CasADi's SX virtual machine
@@ -6,17 +8,23 @@ candidate; compiled with gcc -O1 they run several times faster than CasADi's SX 
 generated C, so a changed formulation or robot gets its own library, and concurrent workers
 wait on a file lock instead of compiling the same file twice. Without a C compiler the functions
 stay interpreted.
+
+Generating that C needs the symbolic derivatives (Talos: about 30 s and 0.6 GB, then 9 s of code
+generation), so ``cached_derivatives`` keys a small manifest by the *formulation* (the caller's hash of
+everything the functions depend on) and, when it exists, loads the recorded libraries directly.
 """
 from __future__ import annotations
 
 import fcntl
 import hashlib
+import json
 import os
 import shutil
 import subprocess
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Callable
 
 import casadi as ca
 
@@ -35,19 +43,63 @@ def compiler_available() -> bool:
     return shutil.which(os.environ.get("CC", "gcc")) is not None
 
 
-def compile_functions(functions: dict[str, ca.Function]) -> dict[str, ca.Function]:
-    """The same functions, loaded from compiled libraries (built on first use on this machine).
+def _compiled_libraries(functions: dict[str, ca.Function]) -> dict[str, Path]:
+    """The library of each function, compiled on first use on this machine.
 
     Each function gets its own library, and the missing ones compile in parallel (one gcc per core):
     the Hessian alone is about half of the generated code."""
-    if not compiler_available():
-        return functions
     libraries = {key: _library_for(fn) for key, fn in functions.items()}
     missing = [(source, library) for source, library in libraries.values() if not library.exists()]
     if missing:
         with ThreadPoolExecutor(max_workers=max(1, min(len(missing), os.cpu_count() or 1))) as pool:
             list(pool.map(lambda job: _compile_once(*job), missing))
-    return {key: ca.external(fn.name(), str(libraries[key][1])) for key, fn in functions.items()}
+    return {key: library for key, (_, library) in libraries.items()}
+
+
+Derivatives = tuple[dict[str, ca.Function], dict[str, ca.Sparsity]]
+
+
+def cached_derivatives(formulation: str, make: Callable[[], Derivatives]) -> Derivatives:
+    """Compiled functions and sparsity patterns of a formulation: from this machine's cache when it was
+    built before, else ``make()``-d, compiled and recorded. ``formulation`` must change whenever the
+    functions would (the compile flags are added here)."""
+    if not compiler_available():
+        return make()
+    manifest = _manifest(formulation)
+    entry = _recorded(manifest)
+    if entry is not None:
+        functions = {key: ca.external(name, str(cache_dir() / library))
+                     for key, (name, library) in entry["functions"].items()}
+        return functions, {key: ca.Sparsity.deserialize(text) for key, text in entry["patterns"].items()}
+    functions, patterns = make()
+    libraries = _compiled_libraries(functions)
+    entry = {"functions": {key: (fn.name(), libraries[key].name) for key, fn in functions.items()},
+             "patterns": {key: pattern.serialize() for key, pattern in patterns.items()}}
+    partial = manifest.with_suffix(f".{os.getpid()}.tmp")
+    partial.write_text(json.dumps(entry))
+    os.replace(partial, manifest)  # atomic: a concurrent reader sees all of it or nothing
+    return {key: ca.external(fn.name(), str(libraries[key])) for key, fn in functions.items()}, patterns
+
+
+def is_cached(formulation: str) -> bool:
+    """Whether ``cached_derivatives`` would load this formulation without deriving or compiling it."""
+    return not compiler_available() or _recorded(_manifest(formulation)) is not None
+
+
+def _manifest(formulation: str) -> Path:
+    return cache_dir() / f"formulation_{_digest(formulation.encode())}.json"
+
+
+def _recorded(manifest: Path) -> dict | None:
+    """The manifest's entry if it and every library it names exist."""
+    if not manifest.exists():
+        return None
+    entry = json.loads(manifest.read_text())
+    return entry if all((cache_dir() / library).exists() for _, library in entry["functions"].values()) else None
+
+
+def _digest(data: bytes) -> str:
+    return hashlib.sha256(data + " ".join(COMPILE_FLAGS).encode()).hexdigest()[:20]
 
 
 def _library_for(fn: ca.Function) -> tuple[bytes, Path]:
@@ -57,8 +109,7 @@ def _library_for(fn: ca.Function) -> tuple[bytes, Path]:
         generator.add(fn)
         generator.generate(tmp + os.sep)
         source = Path(tmp, "tocsd_interval.c").read_bytes()
-    digest = hashlib.sha256(source + " ".join(COMPILE_FLAGS).encode()).hexdigest()[:20]
-    return source, cache_dir() / f"tocsd_{digest}.so"
+    return source, cache_dir() / f"tocsd_{_digest(source)}.so"
 
 
 def _compile_once(source: bytes, library: Path) -> None:

@@ -32,12 +32,10 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import gc
-import hashlib
 import math
 import os
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -50,9 +48,10 @@ from .params import TaskGoal, TrajOptSettings
 from .result import SolveStats, Trajectory, TrajOptResult
 from .robot import RobotModel, load_robot
 from .schedule import ContactSchedule
-from .codegen import cache_dir, compile_functions, compiler_available
+from .codegen import cached_derivatives, is_cached
 from .continuous import continuous_check, exceeded_limits
-from .transcription import PARAMETERIZATIONS, BaseParameterization, Layout, ProblemShape, build_nlp
+from .transcription import (PARAMETERIZATIONS, BaseParameterization, Layout, ProblemShape, build_nlp,
+                            formulation_key, sizes_for)
 
 GUARD_MARGIN = 0.05  # m: a thin surface guards its patch plus this margin
 SURFACE_BLOCK = 4
@@ -151,7 +150,7 @@ def get_problem(robot: RobotModel, shape: ProblemShape, settings: TrajOptSetting
     if cached is not None:
         return cached
     start = time.perf_counter()
-    nlp, derivatives, layout = build_nlp(robot, shape, compile_functions if settings.compile_derivatives else None)
+    nlp, derivatives, layout = build_nlp(robot, shape, cached_derivatives if settings.compile_derivatives else None)
     monitor = IterateMonitor(layout.n_x, layout.n_g, layout.n_p)
     options = {
         "print_time": False,
@@ -210,29 +209,18 @@ def shape_for(robot: RobotModel, environment: Environment, schedule: ContactSche
                         surface_slots(environment))
 
 
-_FORMULATION_SOURCES = ("transcription.py", "dynamics.py", "lie.py", "codegen.py", "robot.py")
-
-
 def ensure_compiled(robot: RobotModel, environment: Environment, settings: TrajOptSettings) -> None:
     """Compile the derivatives this environment's problems use here, in the caller's process, unless this
     machine already has: a worker compiling inside a candidate runs into the candidate timeout (a fresh
     machine needs minutes of gcc for Talos), is killed and replaced, and the next one starts over. The
-    per-interval functions depend on the robot, the parameterisation and the surface slots only; a
-    marker keyed by those and by the formulation's sources makes later calls a file lookup."""
-    if not settings.compile_derivatives or not compiler_available():
+    per-interval functions do not depend on the number of intervals, so a one-interval problem compiles
+    them; once compiled, this is a cache lookup (``codegen.cached_derivatives``)."""
+    if not settings.compile_derivatives:
         return
-    digest = hashlib.sha256()
-    for name in _FORMULATION_SOURCES:
-        digest.update(Path(__file__).with_name(name).read_bytes())
-    digest.update(robot.urdf_path.read_bytes())
-    digest.update(f"{robot.name}/{settings.parameterization}/{surface_slots(environment)}/{ca.__version__}".encode())
-    marker = cache_dir() / f"ready_{digest.hexdigest()[:20]}"
-    if marker.exists():
-        return
-    build_nlp(robot, ProblemShape(robot.name, settings.parameterization, 1, surface_slots(environment)),
-              compile_functions)
-    release_freed_memory()
-    marker.touch()
+    shape = ProblemShape(robot.name, settings.parameterization, 1, surface_slots(environment))
+    if not is_cached(formulation_key(robot, sizes_for(robot, shape), PARAMETERIZATIONS[shape.parameterization])):
+        build_nlp(robot, shape, cached_derivatives)
+        release_freed_memory()
 
 
 def assign_surfaces(robot: RobotModel, environment: Environment, schedule: ContactSchedule,

@@ -51,7 +51,10 @@ a fixed sparse sum (Hessian and gradient: neighbouring intervals share a node).
 """
 from __future__ import annotations
 
+import hashlib
+import pickle
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import casadi as ca
@@ -407,7 +410,7 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
 
 def derivative_functions(stage: ca.Function, terminal: ca.Function, node_rows: np.ndarray
                          ) -> tuple[dict[str, ca.Function], dict]:
-    """Per-interval value, gradient, Jacobian and triu Hessian functions (nonzeros as column vectors),
+    """Per-interval gradient, Jacobian and triu Hessian functions (nonzeros as column vectors),
     and the sparsity patterns those nonzeros belong to.
 
     The stage Hessian comes in two parts, the cost with the node families' rows (``node_rows``, a mask
@@ -427,13 +430,11 @@ def derivative_functions(stage: ca.Function, terminal: ca.Function, node_rows: n
     jac_last = ca.jacobian(g_last, y_last)
     opts = {"cse": True}
     functions = {
-        "stage_fg": ca.Function("tocsd_stage_fg", [z, ps], [f, g], opts),
         "stage_grad": ca.Function("tocsd_stage_grad", [z, ps], [ca.gradient(f, z)], opts),
         "stage_jac": ca.Function("tocsd_stage_jac", [z, ps], [g, jac.nz[:]], opts),
         "stage_hess_node": ca.Function("tocsd_stage_hess_node", [z, ps, lam_f, lam_g], [hess_node.nz[:]], opts),
         "stage_hess_interval": ca.Function("tocsd_stage_hess_interval", [z, ps, lam_g], [hess_interval.nz[:]],
                                            opts),
-        "terminal_g": ca.Function("tocsd_terminal_g", [y_last, pt], [g_last], opts),
         "terminal_jac": ca.Function("tocsd_terminal_jac", [y_last, pt], [jac_last.nz[:]], opts),
         "terminal_hess": ca.Function("tocsd_terminal_hess", [y_last, pt, lam_last], [hess_last.nz[:]], opts),
     }
@@ -494,19 +495,39 @@ def _row_layout(s: Sizes, n_int: int) -> tuple[dict[str, np.ndarray], int, int]:
     return rows, per_stage, t0 + last_counter.n
 
 
-Compiler = Callable[[dict[str, ca.Function]], dict[str, ca.Function]]
+DerivativeCache = Callable[[str, Callable[[], tuple[dict[str, ca.Function], dict]]], tuple[dict[str, ca.Function], dict]]
+FORMULATION_SOURCES = ("transcription.py", "dynamics.py", "lie.py")
 
 
-def build_nlp(robot: RobotModel, shape: ProblemShape, compiler: Compiler | None = None) -> tuple[dict, dict, Layout]:
-    """The NLP dict and derivative-function options for ``casadi.nlpsol``, and the index layout."""
+def formulation_key(robot: RobotModel, s: Sizes, base_par: BaseParameterization) -> str:
+    """Hash of everything the per-interval functions depend on: this formulation's sources, the robot's
+    model and the robot data they read, the sizes, the parameterisation and the CasADi version."""
+    digest = hashlib.sha256()
+    for name in FORMULATION_SOURCES:
+        digest.update(Path(__file__).with_name(name).read_bytes())
+    digest.update(pickle.dumps(robot.model))
+    spheres = [(c.frame, tuple(c.offset), c.radius) for c in robot.collision_spheres]
+    digest.update(repr((robot.name, robot.contact_frames, spheres, robot.mass, robot.gravity,
+                        robot.effort_limit.tolist(), robot.v_limit.tolist(), s, base_par.name, ca.__version__)).encode())
+    return digest.hexdigest()
+
+
+def build_nlp(robot: RobotModel, shape: ProblemShape, cache: DerivativeCache | None = None
+              ) -> tuple[dict, dict, Layout]:
+    """The NLP dict and derivative-function options for ``casadi.nlpsol``, and the index layout.
+
+    ``cache`` (``codegen.cached_derivatives``) supplies the derivative functions compiled, keyed by
+    ``formulation_key``; without it they are derived here and stay interpreted."""
     base_par = PARAMETERIZATIONS[shape.parameterization]
     s = sizes_for(robot, shape)
     stage, terminal = interval_functions(robot, s, base_par)
-    interpreted, patterns = derivative_functions(stage, terminal, _stage_node_rows(s))
-    # Only derivatives are compiled: CasADi differentiates the plain f and g once more (multipliers
-    # at the end of a solve), which a compiled function cannot do.
-    functions = interpreted if compiler is None else compiler(
-        {k: v for k, v in interpreted.items() if k not in ("stage_fg", "terminal_g")})
+
+    def derive() -> tuple[dict[str, ca.Function], dict]:
+        return derivative_functions(stage, terminal, _stage_node_rows(s))
+
+    # Only derivatives are compiled: CasADi differentiates the plain f and g (stage, terminal) once
+    # more (multipliers at the end of a solve), which a compiled function cannot do.
+    functions, patterns = derive() if cache is None else cache(formulation_key(robot, s, base_par), derive)
     n_int = shape.n_intervals
     w = s.node_width
     node_off = w * np.arange(n_int + 1)
@@ -535,9 +556,9 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, compiler: Compiler | None 
     ps_all = ca.reshape(p[ps_index.ravel().tolist()], ps_index.shape[1], n_int)
     y_last, pt = x[node_off[n_int]:n_x], p[pt_index.tolist()]
 
-    costs, g_stages = interpreted["stage_fg"].map(n_int)(z_all, ps_all)
+    costs, g_stages = stage.map(n_int)(z_all, ps_all)
     f = ca.sum2(costs)
-    g_last = interpreted["terminal_g"](y_last, pt)
+    g_last = terminal(y_last, pt)
     g = ca.vertcat(ca.vec(g_stages), g_last)
 
     grads = functions["stage_grad"].map(n_int)(z_all, ps_all)
