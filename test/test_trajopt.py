@@ -126,7 +126,6 @@ def test_band_is_tightened_only_for_a_residual_above_its_limit() -> None:
     assert dataclasses.replace(tighter, midpoint_wrench_band=0.08) == settings
 
 
-
 @pytest.mark.parametrize("field, value", [("midpoint_wrench_band", 0.0), ("midpoint_wrench_band", 1.5),
                                           ("mu_init", 0.0), ("limit_base_force_mg", 0.0)])
 def test_invalid_trajopt_settings_are_refused_with_what_is_allowed(field: str, value: float) -> None:

@@ -67,18 +67,17 @@ def cached_derivatives(formulation: str, make: Callable[[], Derivatives]) -> Der
         return make()
     manifest = _manifest(formulation)
     entry = _recorded(manifest)
-    if entry is not None:
-        functions = {key: ca.external(name, str(cache_dir() / library))
-                     for key, (name, library) in entry["functions"].items()}
-        return functions, {key: ca.Sparsity.deserialize(text) for key, text in entry["patterns"].items()}
-    functions, patterns = make()
-    libraries = _compiled_libraries(functions)
-    entry = {"functions": {key: (fn.name(), libraries[key].name) for key, fn in functions.items()},
-             "patterns": {key: pattern.serialize() for key, pattern in patterns.items()}}
-    partial = manifest.with_suffix(f".{os.getpid()}.tmp")
-    partial.write_text(json.dumps(entry))
-    os.replace(partial, manifest)  # atomic: a concurrent reader sees all of it or nothing
-    return {key: ca.external(fn.name(), str(libraries[key])) for key, fn in functions.items()}, patterns
+    if entry is None:
+        functions, patterns = make()
+        libraries = _compiled_libraries(functions)
+        entry = {"functions": {key: (fn.name(), libraries[key].name) for key, fn in functions.items()},
+                 "patterns": {key: pattern.serialize() for key, pattern in patterns.items()}}
+        partial = manifest.with_suffix(f".{os.getpid()}.tmp")
+        partial.write_text(json.dumps(entry))
+        os.replace(partial, manifest)  # atomic: a concurrent reader sees all of it or nothing
+    functions = {key: ca.external(name, str(cache_dir() / library))
+                 for key, (name, library) in entry["functions"].items()}
+    return functions, {key: ca.Sparsity.deserialize(text) for key, text in entry["patterns"].items()}
 
 
 def is_cached(formulation: str) -> bool:

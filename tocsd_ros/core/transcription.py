@@ -61,6 +61,7 @@ import casadi as ca
 import numpy as np
 
 from . import lie
+from .codegen import Derivatives
 from .dynamics import WholeBodyDynamics
 from .robot import RobotModel
 
@@ -408,8 +409,7 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     return stage, terminal
 
 
-def derivative_functions(stage: ca.Function, terminal: ca.Function, node_rows: np.ndarray
-                         ) -> tuple[dict[str, ca.Function], dict]:
+def derivative_functions(stage: ca.Function, terminal: ca.Function, node_rows: np.ndarray) -> Derivatives:
     """Per-interval gradient, Jacobian and triu Hessian functions (nonzeros as column vectors),
     and the sparsity patterns those nonzeros belong to.
 
@@ -495,20 +495,20 @@ def _row_layout(s: Sizes, n_int: int) -> tuple[dict[str, np.ndarray], int, int]:
     return rows, per_stage, t0 + last_counter.n
 
 
-DerivativeCache = Callable[[str, Callable[[], tuple[dict[str, ca.Function], dict]]], tuple[dict[str, ca.Function], dict]]
+DerivativeCache = Callable[[str, Callable[[], Derivatives]], Derivatives]
 FORMULATION_SOURCES = ("transcription.py", "dynamics.py", "lie.py")
 
 
 def formulation_key(robot: RobotModel, s: Sizes, base_par: BaseParameterization) -> str:
     """Hash of everything the per-interval functions depend on: this formulation's sources, the robot's
-    model and the robot data they read, the sizes, the parameterisation and the CasADi version."""
+    model (inertias, limits, gravity) and the frames and spheres they read beside it, the sizes, the
+    parameterisation and the CasADi version."""
     digest = hashlib.sha256()
     for name in FORMULATION_SOURCES:
         digest.update(Path(__file__).with_name(name).read_bytes())
     digest.update(pickle.dumps(robot.model))
     spheres = [(c.frame, tuple(c.offset), c.radius) for c in robot.collision_spheres]
-    digest.update(repr((robot.name, robot.contact_frames, spheres, robot.mass, robot.gravity,
-                        robot.effort_limit.tolist(), robot.v_limit.tolist(), s, base_par.name, ca.__version__)).encode())
+    digest.update(repr((robot.contact_frames, spheres, s, base_par.name, ca.__version__)).encode())
     return digest.hexdigest()
 
 
@@ -522,7 +522,7 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, cache: DerivativeCache | N
     s = sizes_for(robot, shape)
     stage, terminal = interval_functions(robot, s, base_par)
 
-    def derive() -> tuple[dict[str, ca.Function], dict]:
+    def derive() -> Derivatives:
         return derivative_functions(stage, terminal, _stage_node_rows(s))
 
     # Only derivatives are compiled: CasADi differentiates the plain f and g (stage, terminal) once
