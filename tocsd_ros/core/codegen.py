@@ -46,10 +46,11 @@ def compiler_available() -> bool:
 def _compiled_libraries(functions: dict[str, ca.Function]) -> dict[str, Path]:
     """The library of each function, compiled on first use on this machine.
 
-    Each function gets its own library, and the missing ones compile in parallel (one gcc per core):
-    the Hessian alone is about half of the generated code."""
+    Each function gets its own library, and the missing ones compile in parallel (one gcc per core)."""
     libraries = {key: _library_for(fn) for key, fn in functions.items()}
-    missing = [(source, library) for source, library in libraries.values() if not library.exists()]
+    # largest source first, so the longest compile never starts last and holds the build alone
+    missing = sorted(((source, library) for source, library in libraries.values() if not library.exists()),
+                     key=lambda job: len(job[0]), reverse=True)
     if missing:
         with ThreadPoolExecutor(max_workers=max(1, min(len(missing), os.cpu_count() or 1))) as pool:
             list(pool.map(lambda job: _compile_once(*job), missing))

@@ -66,10 +66,16 @@ class TrajOptSettings:
     parameterization: str = "tangent"
     max_solver_iterations: int = 50
     polish_iterations: int = 200
-    polish_time_limit_s: float = 20.0  # the polish only improves a feasible plan; bound what it may cost
+    # The polish only improves a feasible plan; bound what it may cost. 60 s: 20 s was about 25 iterations
+    # on one machine and 10 on a 2.3x slower one, where a flat-ground polish then ended infeasible.
+    polish_time_limit_s: float = 60.0
     # A candidate whose iterations stall in inertia corrections (seen: 8 s per iteration) is judged on
-    # its least-violated iterate after this long, so one bad sequence cannot hold a plan for minutes.
-    candidate_time_limit_s: float = 60.0
+    # its least-violated iterate after candidate_stall_factor x its budget at the median iteration time
+    # of the worker's earlier candidates (trajopt.stall_time_limit), and after this long at most,
+    # so one bad sequence cannot hold a plan for minutes. Not a fixed 60 s: that was one machine's
+    # 50 iterations, and cut every candidate at 22-47 iterations on a 2.3x slower one.
+    candidate_time_limit_s: float = 180.0
+    candidate_stall_factor: float = 2.0
     nodes_per_free_phase: int = 6
     fixed_phase_dt: float = 0.1  # nominal step of the scenario's fixed phases
     violation_tolerance: float = 1e-5
@@ -203,6 +209,9 @@ def validate_trajopt(t: TrajOptSettings) -> None:
     for name in ("polish_time_limit_s", "candidate_time_limit_s"):
         if _finite(getattr(t, name), name) <= 0:
             raise PlanningError(ErrorCode.INVALID_REQUEST, f"{name} must be > 0 s")
+    if _finite(t.candidate_stall_factor, "candidate_stall_factor") < 1:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"candidate_stall_factor = {t.candidate_stall_factor}; "
+                            "allowed >= 1 (a candidate gets at least its budget at the typical iteration time)")
     if not 0 < _finite(t.midpoint_wrench_band, "midpoint_wrench_band") <= 1:
         raise PlanningError(ErrorCode.INVALID_REQUEST, f"midpoint_wrench_band = {t.midpoint_wrench_band}; allowed "
                             "(0, 1] (m g; 0 would make the midpoint rows nearly dependent on the node rows)")

@@ -34,8 +34,9 @@ import dataclasses
 import gc
 import math
 import os
+import statistics
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -67,6 +68,27 @@ class BuiltProblem:
     monitor: IterateMonitor
     build_time_s: float
     solves: int = 0  # the build time is reported with the first solve only
+    # seconds per Ipopt iteration of this process's recent solves (how fast this machine runs this problem)
+    iteration_seconds: list[float] = field(default_factory=list)
+
+    def record_iteration_time(self, solve_time_s: float, iterations: int) -> None:
+        if iterations >= MIN_TIMED_ITERATIONS:
+            self.iteration_seconds = (self.iteration_seconds + [solve_time_s / iterations])[-RECENT_SOLVES:]
+
+
+MIN_TIMED_ITERATIONS = 5  # fewer: dominated by the setup of the first iterations
+RECENT_SOLVES = 20
+
+
+def stall_time_limit(requested_s: float | None, budget: int, stall_factor: float,
+                     iteration_seconds: list[float]) -> float | None:
+    """The requested limit, lowered to ``stall_factor`` x the budget at the median of
+    ``iteration_seconds`` (this problem's recent iteration times here), once there are any: a stalled
+    solve (inertia corrections, seen at 8 s an iteration) stops early on a fast machine, and a slow
+    machine still gets the whole budget."""
+    if requested_s is None or not iteration_seconds:
+        return requested_s
+    return min(requested_s, stall_factor * budget * statistics.median(iteration_seconds))
 
 
 class IterateMonitor(ca.Callback):
@@ -616,6 +638,8 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     setup = setup_candidate(robot, environment, goal, schedule, settings, problem.layout, shape, warm_start)
     setup_time = time.perf_counter() - start
     budget = settings.max_solver_iterations if max_iterations is None else max_iterations
+    time_limit_s = stall_time_limit(time_limit_s, budget, settings.candidate_stall_factor,
+                                    problem.iteration_seconds)
     problem.monitor.reset(budget, setup["args"], settings.violation_tolerance, stop_when_feasible, time_limit_s)
     start = time.perf_counter()
     sol = problem.solver(**setup["args"])
@@ -623,6 +647,7 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     problem.solves += 1
     solve_time = time.perf_counter() - start
     stats = problem.solver.stats()
+    problem.record_iteration_time(solve_time, int(stats.get("iter_count", 0)))
     best = problem.monitor.best
     x, g = np.asarray(sol["x"]).ravel(), np.asarray(sol["g"]).ravel()
     lam_x, lam_g = np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()

@@ -409,19 +409,25 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     return stage, terminal
 
 
-def derivative_functions(stage: ca.Function, terminal: ca.Function, node_rows: np.ndarray) -> Derivatives:
+def derivative_functions(stage: ca.Function, terminal: ca.Function, stage_rows: dict[str, list[int]]
+                         ) -> Derivatives:
     """Per-interval gradient, Jacobian and triu Hessian functions (nonzeros as column vectors),
     and the sparsity patterns those nonzeros belong to.
 
-    The stage Hessian comes in two parts, the cost with the node families' rows (``node_rows``, a mask
-    over the stage rows) and the interval families' rows: two libraries of about equal size that
-    compile in parallel (one would hold the critical path of a fresh machine's build)."""
+    The stage Hessian comes in parts ``stage_hess_<i>`` (patterns ``hess_<i>``) that sum to it: the cost
+    with the node families' rows (``stage_rows``: each family's rows in one stage), then one part per
+    interval family. They compile in parallel, and gcc -O1 time grows steeply with a function's size (Talos,
+    measured: the midpoint wrench rows' 642 k instructions 619 s, the other interval rows' 435 k 214 s,
+    both in one function 35 min). Splitting a family by rows would not help: each midpoint wrench row
+    alone takes 600 k instructions, the six share one RNEA."""
     z, ps = stage.sx_in()
     f, g = stage(z, ps)
     lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
-    node_idx, interval_idx = np.nonzero(node_rows)[0].tolist(), np.nonzero(~node_rows)[0].tolist()
-    hess_node = ca.triu(ca.hessian(lam_f * f + ca.dot(lam_g[node_idx], g[node_idx]), z)[0])
-    hess_interval = ca.triu(ca.hessian(ca.dot(lam_g[interval_idx], g[interval_idx]), z)[0])
+    where = {family.name: family.where for family in FAMILIES}
+    node_idx = [i for name, rows in stage_rows.items() if where[name] == "node" for i in rows]
+    lagrangians = [lam_f * f + ca.dot(lam_g[node_idx], g[node_idx])]
+    lagrangians += [ca.dot(lam_g[rows], g[rows]) for name, rows in stage_rows.items() if where[name] == "interval"]
+    parts = [part for part in (ca.triu(ca.hessian(lagrangian, z)[0]) for lagrangian in lagrangians) if part.nnz()]
     jac = ca.jacobian(g, z)
     y_last, pt = terminal.sx_in()
     g_last = terminal(y_last, pt)
@@ -432,15 +438,13 @@ def derivative_functions(stage: ca.Function, terminal: ca.Function, node_rows: n
     functions = {
         "stage_grad": ca.Function("tocsd_stage_grad", [z, ps], [ca.gradient(f, z)], opts),
         "stage_jac": ca.Function("tocsd_stage_jac", [z, ps], [g, jac.nz[:]], opts),
-        "stage_hess_node": ca.Function("tocsd_stage_hess_node", [z, ps, lam_f, lam_g], [hess_node.nz[:]], opts),
-        "stage_hess_interval": ca.Function("tocsd_stage_hess_interval", [z, ps, lam_g], [hess_interval.nz[:]],
-                                           opts),
         "terminal_jac": ca.Function("tocsd_terminal_jac", [y_last, pt], [jac_last.nz[:]], opts),
         "terminal_hess": ca.Function("tocsd_terminal_hess", [y_last, pt, lam_last], [hess_last.nz[:]], opts),
     }
-    patterns = {"jac": jac.sparsity(), "hess_node": hess_node.sparsity(), "hess_interval": hess_interval.sparsity(),
-                "jac_last": jac_last.sparsity(),
-                "hess_last": hess_last.sparsity()}
+    patterns = {"jac": jac.sparsity(), "jac_last": jac_last.sparsity(), "hess_last": hess_last.sparsity()}
+    for i, part in enumerate(parts):
+        functions[f"stage_hess_{i}"] = ca.Function(f"tocsd_stage_hess_{i}", [z, ps, lam_f, lam_g], [part.nz[:]], opts)
+        patterns[f"hess_{i}"] = part.sparsity()
     return functions, patterns
 
 
@@ -465,10 +469,10 @@ def _assemble(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndarray,
     return ca.MX(pattern, values)
 
 
-def _stage_node_rows(s: Sizes) -> np.ndarray:
-    """Mask over one stage's rows: True for the rows of node families (they depend on x_k, u_k only)."""
-    return np.concatenate([np.full(int(np.prod(s.rows_of(f))), f.where == "node")
-                           for f in FAMILIES if f.where != "last"])
+def _stage_rows(s: Sizes) -> dict[str, list[int]]:
+    """Each family's row indices within one stage's rows (node families depend on x_k, u_k only)."""
+    counter = _Counter()
+    return {f.name: counter.take(int(np.prod(s.rows_of(f)))).tolist() for f in FAMILIES if f.where != "last"}
 
 
 def _row_layout(s: Sizes, n_int: int) -> tuple[dict[str, np.ndarray], int, int]:
@@ -523,7 +527,7 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, cache: DerivativeCache | N
     stage, terminal = interval_functions(robot, s, base_par)
 
     def derive() -> Derivatives:
-        return derivative_functions(stage, terminal, _stage_node_rows(s))
+        return derivative_functions(stage, terminal, _stage_rows(s))
 
     # Only derivatives are compiled: CasADi differentiates the plain f and g (stage, terminal) once
     # more (multipliers at the end of a solve), which a compiled function cannot do.
@@ -575,16 +579,16 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, cache: DerivativeCache | N
 
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_g)
     lam_stages = ca.reshape(lam_g[0:t0], per_stage, n_int)
-    hess_node_nz = functions["stage_hess_node"].map(n_int)(z_all, ps_all, lam_f, lam_stages)
-    hess_interval_nz = functions["stage_hess_interval"].map(n_int)(z_all, ps_all, lam_stages)
-    nr, nc = _triplets(patterns["hess_node"])
-    ir, ic = _triplets(patterns["hess_interval"])
+    hess_rows, hess_cols, hess_nz = [], [], []
+    for i in range(sum(key.startswith("stage_hess_") for key in functions)):
+        r, c = _triplets(patterns[f"hess_{i}"])
+        hess_rows.append(z_index[:, r].ravel())
+        hess_cols.append(z_index[:, c].ravel())
+        hess_nz.append(ca.vec(functions[f"stage_hess_{i}"].map(n_int)(z_all, ps_all, lam_f, lam_stages)))
     er, ec = _triplets(patterns["hess_last"])
-    hess_rows = np.concatenate([z_index[:, nr].ravel(), z_index[:, ir].ravel(), node_off[n_int] + er])
-    hess_cols = np.concatenate([z_index[:, nc].ravel(), z_index[:, ic].ravel(), node_off[n_int] + ec])
-    hess = _assemble(n_x, n_x, hess_rows, hess_cols,
-                     ca.vertcat(ca.vec(hess_node_nz), ca.vec(hess_interval_nz),
-                                functions["terminal_hess"](y_last, pt, lam_g[t0:])))
+    hess = _assemble(n_x, n_x, np.concatenate(hess_rows + [node_off[n_int] + er]),
+                     np.concatenate(hess_cols + [node_off[n_int] + ec]),
+                     ca.vertcat(*hess_nz, functions["terminal_hess"](y_last, pt, lam_g[t0:])))
 
     derivatives = {
         "grad_f": ca.Function("grad_f", [x, p], [f, grad_f], ["x", "p"], ["f", "grad_f_x"]),
