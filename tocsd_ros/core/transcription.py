@@ -470,9 +470,10 @@ def _assemble(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndarray,
 
 
 def _stage_rows(s: Sizes) -> dict[str, list[int]]:
-    """Each family's row indices within one stage's rows (node families depend on x_k, u_k only)."""
-    counter = _Counter()
-    return {f.name: counter.take(int(np.prod(s.rows_of(f)))).tolist() for f in FAMILIES if f.where != "last"}
+    """Each family's row indices within one stage's rows (node families depend on x_k, u_k only): the
+    first interval's rows of ``_row_layout``."""
+    rows, _, _ = _row_layout(s, 1)
+    return {f.name: rows[f.name][0].ravel().tolist() for f in FAMILIES if f.where != "last"}
 
 
 def _row_layout(s: Sizes, n_int: int) -> tuple[dict[str, np.ndarray], int, int]:
