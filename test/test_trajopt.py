@@ -144,7 +144,7 @@ def test_candidate_time_limit_follows_this_machines_iteration_time() -> None:
 
 @pytest.mark.parametrize("field, value", [("midpoint_wrench_band", 0.0), ("midpoint_wrench_band", 1.5),
                                           ("mu_init", 0.0), ("limit_base_force_mg", 0.0),
-                                          ("candidate_stall_factor", 0.5)])
+                                          ("candidate_stall_factor", 0.5), ("continuation_iterations", -1)])
 def test_invalid_trajopt_settings_are_refused_with_what_is_allowed(field: str, value: float) -> None:
     from tocsd_ros.core.errors import ErrorCode, PlanningError
     from tocsd_ros.core.params import validate_trajopt

@@ -66,6 +66,10 @@ class TrajOptSettings:
     parameterization: str = "tangent"
     max_solver_iterations: int = 50
     polish_iterations: int = 200
+    # A candidate feasible at the nodes but not between them (a near-solution: the paper's verdict would
+    # be feasible) is optimised on for this many iterations beyond what is left of its budget, so the
+    # search does not lose it for want of the last few (trajopt.solve_schedule); 0 = only what is left.
+    continuation_iterations: int = 50
     # The polish only improves a feasible plan; bound what it may cost. 60 s: 20 s was about 25 iterations
     # on one machine and 10 on a 2.3x slower one, where a flat-ground polish then ended infeasible.
     polish_time_limit_s: float = 60.0
@@ -89,13 +93,13 @@ class TrajOptSettings:
     weight_control_rate: float = 1e-4
     # Penalises the speed of stance contact points at the nodes (m/s, squared): no sliding in between.
     weight_stance_velocity: float = 1.0
-    # |floating-base force and moment| / (m g) allowed at interval midpoints. A band, not zero: an exact
-    # midpoint row is the average of its two node rows up to O(h^2), and that near-dependent Jacobian
-    # kept Ipopt at 1e5 regularisation (a feasible handrail gait stayed 1 682 violations away after 150
-    # iterations). 0.08 held the 1 ms residual to 0.071 m g on that gait (37 iterations); a candidate
-    # whose residual still peaks above limit_base_force_mg is optimised on with a tighter band
-    # (trajopt.tightened_band).
-    midpoint_wrench_band: float = 0.08
+    # Floating-base force norm and each moment component, / (m g), allowed at interval midpoints. A band,
+    # not zero: an exact midpoint row is the average of its two node rows up to O(h^2), and that
+    # near-dependent Jacobian kept Ipopt at 1e5 regularisation (a feasible handrail gait stayed 1 682
+    # violations away after 150 iterations). The force residual peaks near the midpoint, a few per cent
+    # above its value there, so 0.09 keeps it under limit_base_force_mg; a candidate whose residual
+    # still peaks above that limit is optimised on with a tighter band (trajopt.tightened_band).
+    midpoint_wrench_band: float = 0.09
     # A candidate counts as feasible only if its motion also holds between the nodes (integrated at 1 ms,
     # core/continuous.py): stance slip, penetration and node defect (m), base force residual (m g).
     limit_stance_slip_m: float = 0.01
@@ -198,6 +202,9 @@ def validate_trajopt(t: TrajOptSettings) -> None:
     if not 1 <= t.max_solver_iterations <= MAX_SOLVER_ITERATIONS:
         raise PlanningError(ErrorCode.INVALID_REQUEST, f"max_solver_iterations = {t.max_solver_iterations}; "
                             f"allowed 1..{MAX_SOLVER_ITERATIONS}")
+    if not 0 <= t.continuation_iterations <= MAX_SOLVER_ITERATIONS:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"continuation_iterations = {t.continuation_iterations}; "
+                            f"allowed 0..{MAX_SOLVER_ITERATIONS}")
     if not 1 <= t.nodes_per_free_phase <= 50:
         raise PlanningError(ErrorCode.INVALID_REQUEST,
                             f"nodes_per_free_phase = {t.nodes_per_free_phase}; allowed 1..50")

@@ -428,7 +428,9 @@ def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoa
 
     equal(rows["integration"])
     equal(rows["base_wrench"])
-    lbg[rows["base_wrench_mid"]], ubg[rows["base_wrench_mid"]] = -midpoint_wrench_band, midpoint_wrench_band
+    mid_force, mid_moment = rows["base_wrench_mid"][:, 0], rows["base_wrench_mid"][:, 1:]
+    ubg[mid_force] = midpoint_wrench_band ** 2  # the row is |f|^2
+    lbg[mid_moment], ubg[mid_moment] = -midpoint_wrench_band, midpoint_wrench_band
     speed_limited = np.isfinite(robot.v_limit[6:])
     lbg[rows["velocity_mid"][:, speed_limited]], ubg[rows["velocity_mid"][:, speed_limited]] = -1.0, 1.0
     limited = np.isfinite(robot.effort_limit[6:])
@@ -679,12 +681,13 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
             continuation = tightened_band(settings, between["ct_base_force_residual_max"])
     result = TrajOptResult(violations=violations, fitness=penalty * violations, violated_groups=groups,
                            stats=solve_stats, trajectory=trajectory, warm_start=warm)
-    left = budget - solve_stats.iterations
+    left = budget - solve_stats.iterations + settings.continuation_iterations
     if "continuous_time" in groups and stop_when_feasible and left > 0:
         # The first feasible iterate is barely so; optimising on from it smooths the motion (kept only if
-        # it ends better: Ipopt first pushes the start off its bounds, and the time left may be short).
+        # it ends better: Ipopt first pushes the start off its bounds). Its time limit follows the
+        # iterations it gets, as a candidate's does, within what the candidate's cap leaves.
         more = _optimise_on(environment, goal, schedule, continuation, robot_name, left, warm, penalty,
-                            None if time_limit_s is None else time_limit_s - solve_time, solve_stats)
+                            settings.candidate_time_limit_s - solve_time, solve_stats)
         return more if more.violations < violations else dataclasses.replace(result, stats=more.stats)
     return result
 

@@ -30,8 +30,9 @@ not use get infinite bounds. Families:
 - ``touchdown`` (node, per end-effector): world velocity of the contact point (zero where a contact
   begins, so no impact, and where it ends, so the point does not slide within the last interval);
 - ``stick`` (interval, per end-effector): displacement of the contact point over the interval;
-- ``base_wrench_mid``, ``velocity_mid`` (interval): the floating-base rows of inverse dynamics (held
-  within a small band, ``TrajOptSettings.midpoint_wrench_band``), and the joint velocities against
+- ``base_wrench_mid``, ``velocity_mid`` (interval): the floating-base rows of inverse dynamics (the
+  squared norm of the force and each moment component held within a small band,
+  ``TrajOptSettings.midpoint_wrench_band``), and the joint velocities against
   their limits, at the interval midpoint (state, acceleration and forces of the hold there): dynamics
   held at the nodes alone miss by about 0.1 m g in between;
 - ``clearance`` (node) and ``clearance_mid`` (interval midpoint), per body and surface: distance of a
@@ -170,7 +171,8 @@ FAMILIES: tuple[ConstraintFamily, ...] = (
     ConstraintFamily("clearance", "node", ("body", "surface"), "body outside solids / above surfaces"),
     ConstraintFamily("stick", "interval", ("ee", 3), "stance contact point does not slide"),
     ConstraintFamily("clearance_mid", "interval", ("body", "surface"), "clearance at interval midpoints"),
-    ConstraintFamily("base_wrench_mid", "interval", (6,), "floating-base dynamics at interval midpoints"),
+    ConstraintFamily("base_wrench_mid", "interval", (4,),
+                     "floating-base dynamics at interval midpoints (squared force norm, moment)"),
     ConstraintFamily("velocity_mid", "interval", ("joints",), "joint velocity limits at interval midpoints"),
     ConstraintFamily("goal_position", "last", (3,), "base reaches the goal"),
     ConstraintFamily("goal_rotation", "last", (3,), "final orientation"),
@@ -304,7 +306,7 @@ def sizes_for(robot: RobotModel, shape: ProblemShape) -> Sizes:
 # ------------------------------------------------------------------------------------------------
 def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameterization
                        ) -> tuple[ca.Function, ca.Function]:
-    """``stage(z, ps) -> (f, g)`` for one interval and ``terminal(y_K, pt) -> g`` for the last node,
+    """``stage(z, ps) -> (f, g, force_mid)`` for one interval and ``terminal(y_K, pt) -> g`` for the last node,
     rows in the order of ``FAMILIES``."""
     s = sizes
     frames = robot.contact_frames + [sphere.frame for sphere in robot.collision_spheres]
@@ -380,7 +382,12 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     rotation_mid, translation_mid = base_par.pose(base_mid)
     tau_mid = rnea(rotation_mid, translation_mid, joints_mid, vel_mid, (acc + acc_n) / 2,
                    (force + force_n) / 2 * weight)
-    rows["base_wrench_mid"] = tau_mid[0:6] / weight
+    # The force limit is on |f| (the check's norm): a per-component band let |f| reach sqrt(3) x the band
+    # (measured: 0.113 m g between the nodes with every component within 0.08). Squared, so the row stays
+    # smooth; the moment keeps per-component rows (no limit of the check applies to it).
+    wrench_mid = tau_mid[0:6] / weight
+    rows["base_wrench_mid"] = ca.vertcat(ca.sumsqr(wrench_mid[0:3]), wrench_mid[3:6])
+    force_mid = wrench_mid[0:3]
     rows["velocity_mid"] = vel_mid[6:] / joint_speed
 
     def running(b_joints: ca.SX, b_vel: ca.SX, b_acc: ca.SX, b_force: ca.SX) -> ca.SX:
@@ -391,7 +398,9 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
             + weights[4] * ca.sumsqr(acc_n - acc) / h + weights[5] * h * stance_speed)
     stage_order = [f.name for f in FAMILIES if f.where != "last"]
     g = ca.vertcat(*[rows[name] for name in stage_order])
-    stage = ca.Function("tocsd_stage", [z, ps], [cost, g], ["z", "ps"], ["f", "g"], {"cse": True})
+    # force_mid: what the squared-norm row of base_wrench_mid squares (derivative_functions needs it).
+    stage = ca.Function("tocsd_stage", [z, ps], [cost, g, force_mid], ["z", "ps"], ["f", "g", "force_mid"],
+                        {"cse": True})
 
     y_last = ca.SX.sym("yK", w)
     pt = ca.SX.sym("pt", s.n_terminal_params)
@@ -421,13 +430,19 @@ def derivative_functions(stage: ca.Function, terminal: ca.Function, stage_rows: 
     both in one function 35 min). Splitting a family by rows would not help: each midpoint wrench row
     alone takes 600 k instructions, the six share one RNEA."""
     z, ps = stage.sx_in()
-    f, g = stage(z, ps)
+    f, g, force_mid = stage(z, ps)
     lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
     where = {family.name: family.where for family in FAMILIES}
     node_idx = [i for name, rows in stage_rows.items() if where[name] == "node" for i in rows]
-    lagrangians = [lam_f * f + ca.dot(lam_g[node_idx], g[node_idx])]
-    lagrangians += [ca.dot(lam_g[rows], g[rows]) for name, rows in stage_rows.items() if where[name] == "interval"]
-    parts = [part for part in (ca.triu(ca.hessian(lagrangian, z)[0]) for lagrangian in lagrangians) if part.nnz()]
+    parts = [ca.triu(ca.hessian(lam_f * f + ca.dot(lam_g[node_idx], g[node_idx]), z)[0])]
+    for name, rows in stage_rows.items():
+        if where[name] != "interval":
+            continue
+        if name == "base_wrench_mid":  # row 0 is |force_mid|^2
+            parts += _squared_norm_hessian(lam_g[rows[0]], force_mid, ca.dot(lam_g[rows[1:]], g[rows[1:]]), z)
+        else:
+            parts.append(ca.triu(ca.hessian(ca.dot(lam_g[rows], g[rows]), z)[0]))
+    parts = [part for part in parts if part.nnz()]
     jac = ca.jacobian(g, z)
     y_last, pt = terminal.sx_in()
     g_last = terminal(y_last, pt)
@@ -446,6 +461,18 @@ def derivative_functions(stage: ca.Function, terminal: ca.Function, stage_rows: 
         functions[f"stage_hess_{i}"] = ca.Function(f"tocsd_stage_hess_{i}", [z, ps, lam_f, lam_g], [part.nz[:]], opts)
         patterns[f"hess_{i}"] = part.sparsity()
     return functions, patterns
+
+
+def _squared_norm_hessian(lam: ca.SX, root: ca.SX, rest: ca.SX, z: ca.SX) -> list[ca.SX]:
+    """triu Hessian in ``z`` of ``lam |root|^2 + rest`` in two parts that sum to it: ``2 lam sum_i root_i
+    H_i`` plus the Hessian of ``rest``, and ``2 lam J^T J``. Differentiating the square itself twice made
+    CasADi's symbolic Hessian of the midpoint wrench rows 32 MB of C (the seeds of the second sweep depend
+    on every variable); this way the second-order sweep is the one the plain rows take, with the seed
+    ``2 lam root`` set afterwards, and the outer product compiles beside it."""
+    seed = ca.SX.sym("seed", root.numel())
+    second_order = ca.substitute(ca.hessian(ca.dot(seed, root) + rest, z)[0], seed, 2 * lam * root)
+    jac = ca.jacobian(root, z)
+    return [ca.triu(second_order), ca.triu(2 * lam * ca.mtimes(jac.T, jac))]
 
 
 def _triplets(pattern: ca.Sparsity) -> tuple[np.ndarray, np.ndarray]:
@@ -561,7 +588,7 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, cache: DerivativeCache | N
     ps_all = ca.reshape(p[ps_index.ravel().tolist()], ps_index.shape[1], n_int)
     y_last, pt = x[node_off[n_int]:n_x], p[pt_index.tolist()]
 
-    costs, g_stages = stage.map(n_int)(z_all, ps_all)
+    costs, g_stages, _ = stage.map(n_int)(z_all, ps_all)
     f = ca.sum2(costs)
     g_last = terminal(y_last, pt)
     g = ca.vertcat(ca.vec(g_stages), g_last)
