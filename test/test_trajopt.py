@@ -224,7 +224,8 @@ def test_handrail_walk_holds_between_the_nodes(robot: RobotModel) -> None:
     assert tr.q[-1, 0] == pytest.approx(tr.q[0, 0] + 3.0, abs=1e-4)
     rails = [tr.surface_names.index(n) for n in ("left_rail", "right_rail")]
     assert set(np.unique(tr.surface[:, 2:][tr.contact[:, 2:]])) <= set(rails)
-    # measured: 0.071 m g between the nodes (midpoint band 0.08 m g), joint speeds at 0.99 of their limits.
+    # measured: feasible at iteration 61, 0.091 m g between the nodes (midpoint force norm within 0.09 m g),
+    # joint speeds at 1.02 of their limits between the nodes (bounded at nodes and midpoints only).
     # The solve stops at its first feasible iterate: the node rows hold to the TO's own tolerance (of m g;
     # measured 1.9e-3 N with the split Hessian, 9.3e-3 N allowed), not to a converged solve's 1e-3 N.
     weight = robot.mass * robot.gravity

@@ -699,8 +699,8 @@ def tightened_band(settings: TrajOptSettings, force_residual_mg: float) -> TrajO
     """Settings whose midpoint band would bring a base force residual that peaked at ``force_residual_mg``
     between the nodes below its limit (the peak scales with the band; a margin for the quarter points the
     midpoint does not see). A tight band from the start slows Ipopt down (measured on a diagonal handrail
-    gait: 37 iterations at 0.08 m g, not converged in 150 at 0.05), so it is tightened only where a
-    feasible candidate needs it; the rows' bounds change, the built solver stays."""
+    gait with a band per component: 37 iterations at 0.08 m g, not converged in 150 at 0.05), so it is
+    tightened only where a feasible candidate needs it; the rows' bounds change, the built solver stays."""
     if force_residual_mg <= settings.limit_base_force_mg:
         return settings
     band = settings.midpoint_wrench_band * BAND_SAFETY * settings.limit_base_force_mg / force_residual_mg
