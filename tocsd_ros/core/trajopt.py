@@ -682,7 +682,8 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     result = TrajOptResult(violations=violations, fitness=penalty * violations, violated_groups=groups,
                            stats=solve_stats, trajectory=trajectory, warm_start=warm)
     left = budget - solve_stats.iterations + settings.continuation_iterations
-    if "continuous_time" in groups and stop_when_feasible and left > 0:
+    interrupted = problem.monitor.deadline == float("-inf")  # by interrupt_running_solves (cancel, time limit)
+    if "continuous_time" in groups and stop_when_feasible and left > 0 and not interrupted:
         # The first feasible iterate is barely so; optimising on from it smooths the motion (kept only if
         # it ends better: Ipopt first pushes the start off its bounds). Its time limit follows the
         # iterations it gets, as a candidate's does, within what the candidate's cap leaves.
