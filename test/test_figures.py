@@ -134,11 +134,19 @@ def test_html_is_self_contained(rendered):
 
 
 def _chromium(*args: str, user_dir: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [shutil.which("chromium"), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-         "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         f"--user-data-dir={user_dir}", "--window-size=1200,800", "--virtual-time-budget=1000", *args],
-        capture_output=True, text=True, timeout=120)
+    def run(profile: Path) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [shutil.which("chromium"), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+             "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={profile}", "--window-size=1200,800", "--virtual-time-budget=1000", *args],
+            capture_output=True, text=True, timeout=120)
+
+    try:
+        return run(user_dir)
+    except subprocess.TimeoutExpired:
+        # Seen once in a fresh-clone run (2026-12-18): a --screenshot that never returned after the same
+        # page's --dump-dom had drawn; rerunning the file passed. One more try, with a fresh profile.
+        return run(user_dir.with_name(user_dir.name + "-retry"))
 
 
 @pytest.mark.skipif(shutil.which("chromium") is None,
