@@ -51,8 +51,8 @@ from .robot import RobotModel, load_robot
 from .schedule import ContactSchedule
 from .codegen import cached_derivatives, is_cached
 from .continuous import continuous_check, exceeded_limits
-from .transcription import (PARAMETERIZATIONS, BaseParameterization, Layout, ProblemShape, build_nlp,
-                            formulation_key, sizes_for)
+from .transcription import (MID_FORCE_SQUARED_ROW, PARAMETERIZATIONS, BaseParameterization, Layout, ProblemShape,
+                            build_nlp, formulation_key, sizes_for)
 
 GUARD_MARGIN = 0.05  # m: a thin surface guards its patch plus this margin
 SURFACE_BLOCK = 4
@@ -111,6 +111,14 @@ class IterateMonitor(ca.Callback):
         self.count = 0
         self.best: dict | None = None
 
+    def interrupt(self) -> None:
+        """Stop the running solve at its next iterate (until the next ``reset``)."""
+        self.deadline = float("-inf")
+
+    @property
+    def interrupted(self) -> bool:
+        return self.deadline == float("-inf")
+
     def get_n_in(self) -> int:
         return ca.nlpsol_n_out()
 
@@ -146,7 +154,7 @@ def interrupt_running_solves() -> None:
     """Worker-side interrupt (cancel / time limit): a running Ipopt solve stops at its next iterate and
     returns its least-violated one, through the iteration callback's wall-clock deadline."""
     for built in list(_CACHE.values()):
-        built.monitor.deadline = float("-inf")
+        built.monitor.interrupt()
 
 
 def solver_options(settings: TrajOptSettings) -> dict:
@@ -428,7 +436,8 @@ def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoa
 
     equal(rows["integration"])
     equal(rows["base_wrench"])
-    mid_force, mid_moment = rows["base_wrench_mid"][:, 0], rows["base_wrench_mid"][:, 1:]
+    mid_force = rows["base_wrench_mid"][:, MID_FORCE_SQUARED_ROW]
+    mid_moment = np.delete(rows["base_wrench_mid"], MID_FORCE_SQUARED_ROW, axis=1)
     ubg[mid_force] = midpoint_wrench_band ** 2  # the row is |f|^2
     lbg[mid_moment], ubg[mid_moment] = -midpoint_wrench_band, midpoint_wrench_band
     speed_limited = np.isfinite(robot.v_limit[6:])
@@ -682,8 +691,8 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     result = TrajOptResult(violations=violations, fitness=penalty * violations, violated_groups=groups,
                            stats=solve_stats, trajectory=trajectory, warm_start=warm)
     left = budget - solve_stats.iterations + settings.continuation_iterations
-    interrupted = problem.monitor.deadline == float("-inf")  # by interrupt_running_solves (cancel, time limit)
-    if "continuous_time" in groups and stop_when_feasible and left > 0 and not interrupted:
+    # not after interrupt_running_solves (cancel, time limit): the continuation's reset would drop it
+    if "continuous_time" in groups and stop_when_feasible and left > 0 and not problem.monitor.interrupted:
         # The first feasible iterate is barely so; optimising on from it smooths the motion (kept only if
         # it ends better: Ipopt first pushes the start off its bounds). Its time limit follows the
         # iterations it gets, as a candidate's does, within what the candidate's cap leaves.

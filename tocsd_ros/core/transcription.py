@@ -68,6 +68,7 @@ from .robot import RobotModel
 
 N_SLOT = 14  # contact slot parameters: origin 3, normal 3, axis_u 3, axis_v 3, friction 1, in stance 1
 N_SURFACE = 13  # clearance parameters per surface: origin 3, normal 3, axis_u 3, half u, half v, thickness, solid
+MID_FORCE_SQUARED_ROW = 0  # base_wrench_mid: |midpoint base force|^2 in this row, the moment in the others
 N_WEIGHTS = 6  # acceleration, force, posture, velocity, control rate, stance point velocity
 SDF_SMOOTHING = 1e-3  # m: rounding of the box distance (keeps it twice differentiable)
 
@@ -386,8 +387,10 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     # (measured: 0.113 m g between the nodes with every component within 0.08). Squared, so the row stays
     # smooth; the moment keeps per-component rows (no limit of the check applies to it).
     wrench_mid = tau_mid[0:6] / weight
-    rows["base_wrench_mid"] = ca.vertcat(ca.sumsqr(wrench_mid[0:3]), wrench_mid[3:6])
     force_mid = wrench_mid[0:3]
+    mid_rows = [wrench_mid[3 + i] for i in range(3)]
+    mid_rows.insert(MID_FORCE_SQUARED_ROW, ca.sumsqr(force_mid))
+    rows["base_wrench_mid"] = ca.vertcat(*mid_rows)
     rows["velocity_mid"] = vel_mid[6:] / joint_speed
 
     def running(b_joints: ca.SX, b_vel: ca.SX, b_acc: ca.SX, b_force: ca.SX) -> ca.SX:
@@ -438,8 +441,9 @@ def derivative_functions(stage: ca.Function, terminal: ca.Function, stage_rows: 
     for name, rows in stage_rows.items():
         if where[name] != "interval":
             continue
-        if name == "base_wrench_mid":  # row 0 is |force_mid|^2
-            parts += _squared_norm_hessian(lam_g[rows[0]], force_mid, ca.dot(lam_g[rows[1:]], g[rows[1:]]), z)
+        if name == "base_wrench_mid":
+            squared, others = rows[MID_FORCE_SQUARED_ROW], [r for r in rows if r != rows[MID_FORCE_SQUARED_ROW]]
+            parts += _squared_norm_hessian(lam_g[squared], force_mid, ca.dot(lam_g[others], g[others]), z)
         else:
             parts.append(ca.triu(ca.hessian(ca.dot(lam_g[rows], g[rows]), z)[0]))
     parts = [part for part in parts if part.nnz()]
