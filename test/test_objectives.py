@@ -48,7 +48,7 @@ class CheapExecutor(SerialExecutor):
         return super().evaluate(cheap_evaluation, payloads, on_result, should_stop, should_interrupt)
 
 
-def plan(monkeypatch, objective: str, polish: bool = False, penalty: float = -10.0):
+def plan(monkeypatch, objective: str, polish: bool | None = False, penalty: float = -10.0):
     monkeypatch.setattr(planner_module, "physics_check", lambda *args: None)  # the stand-in has no physics
     request = request_for_scenario("flat", {"search": {"population_size": 6, "elites": 3, "max_iterations": 4,
                                                        "free_phases": 3, "seed": 4, "objective": objective,
@@ -102,6 +102,17 @@ def test_polish_that_breaks_the_plan_is_dropped(monkeypatch) -> None:
     assert result.polish["violations_after"] == 7 and result.polish["kept"] is False
     assert result.feasible and result.violations == 0
     assert result.objective_value == pytest.approx(min(duration(c) for c in result.candidates if c.violations == 0))
+
+
+def test_by_default_only_min_effort_is_polished(monkeypatch) -> None:
+    # feasibility: the kept plan has 0 violations already; min_time: its schedule fixes its duration
+    for objective in ("feasibility", "min_time"):
+        result, _ = plan(monkeypatch, objective, polish=None)
+        assert result.feasible and result.polish is None
+    result, _ = plan(monkeypatch, "min_effort", polish=None)
+    assert result.feasible and result.polish["iterations"] >= 0 and "kept" in result.polish
+    with pytest.raises(PlanningError, match=r"polish = 'yes'; allowed true, false or null"):
+        request_for_scenario("flat", {"search": {"polish": "yes"}})
 
 
 def test_min_effort_keeps_the_least_effort_feasible_plan(monkeypatch) -> None:

@@ -30,7 +30,7 @@ def test_flat_plan_is_feasible_with_progress_and_physics_check() -> None:
     assert progress and progress[-1].feasible_found
     assert [p.evaluated for p in progress] == sorted(p.evaluated for p in progress)
     assert result.physics.max_base_wrench_residual < 1e-2 and result.physics.worst_effort_ratio <= 1 + 1e-4
-    assert result.polish is not None and result.polish["violations_after"] == 0
+    assert result.polish is None  # feasibility: the first feasible plan is returned as it is
 
 
 def iteration_one(workers: int) -> dict[int, list[dict]]:

@@ -57,6 +57,12 @@ class Objective:
         return self.name == "feasibility"
 
     @property
+    def polish_can_improve(self) -> bool:
+        """Whether re-solving the kept plan on its own schedule can raise its fitness: not for feasibility
+        (already 0 violations) nor min_time (the schedule fixes the duration)."""
+        return self.name == "min_effort"
+
+    @property
     def unit(self) -> str:
         return {"feasibility": "violations", "min_time": "s", "min_effort": "N^2 m^2 s"}[self.name]
 

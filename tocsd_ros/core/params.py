@@ -56,7 +56,10 @@ class SearchSettings:
     executor: str = "process"  # "process", "serial" or "dask"
     scheduler_address: str = ""  # dask scheduler; "" = a LocalCluster on 127.0.0.1
     candidate_timeout_s: float = 300.0  # hard limit: the worker is killed and replaced
-    polish: bool = True
+    # Re-solve the kept plan to convergence. None: only where that can improve the objective
+    # (min_effort; under feasibility and min_time the kept plan's rank depends on its schedule alone, and
+    # the polish cost 51-60 s of every feasible handrail plan); true / false: always / never.
+    polish: bool | None = None
     objective: str = "feasibility"  # see core/objectives.py
     effort_reference: float = 1e5  # N^2 m^2 s: scale of the min_effort fitness (core/objectives.py)
 
@@ -193,6 +196,8 @@ def validate_search(s: SearchSettings) -> None:
         raise bad(f"executor = {s.executor!r}; allowed ['process', 'serial', 'dask']")
     if _finite(s.candidate_timeout_s, "candidate_timeout_s") <= 0:
         raise bad("candidate_timeout_s must be > 0")
+    if s.polish is not None and not isinstance(s.polish, bool):
+        raise bad(f"polish = {s.polish!r}; allowed true, false or null (= only under min_effort)")
 
 
 def validate_trajopt(t: TrajOptSettings) -> None:

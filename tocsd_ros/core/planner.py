@@ -382,7 +382,8 @@ class _PlanRun:
         """Re-solve the kept plan from its own solution with a larger budget; keep the result only if it
         ranks at least as well (same schedule, so the same duration under min_time: the polish can only
         lose feasibility or, under min_effort, spend more effort, and is then dropped)."""
-        if self.best is None or not self.search.polish or self.stop_reason is not None or self._stop_requested():
+        wanted = self.objective.polish_can_improve if self.search.polish is None else self.search.polish
+        if self.best is None or not wanted or self.stop_reason is not None or self._stop_requested():
             return None
         budget = self.scenario.trajopt.polish_iterations
         payload = self._payload(self.best.trajectory.schedule, budget, self.best.warm_start, polish=True)
