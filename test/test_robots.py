@@ -82,6 +82,25 @@ def test_added_contact_frames_sit_where_described() -> None:
     assert np.allclose(ankle.actInv(sole).translation, [0.038, 0.0, -0.0354], atol=1e-12)
 
 
+def test_force_capacity_is_where_the_first_joint_reaches_its_limit() -> None:
+    talos = load_robot("talos")
+    q = talos.reference_q
+    up, inward = np.array([0.0, 0.0, 1.0]), np.array([0.0, -1.0, 0.0])
+    capacity = talos.force_capacity(q, {0: up, 2: inward})
+    data = talos.model.createData()
+    pin.computeJointJacobians(talos.model, data, q)
+    pin.updateFramePlacements(talos.model, data)
+    for i, direction in ((0, up), (2, inward)):
+        jac = pin.getFrameJacobian(talos.model, data, talos.model.getFrameId(talos.contact_frames[i]),
+                                   pin.LOCAL_WORLD_ALIGNED)[:3, 6:]
+        ratio = np.abs(jac.T @ (capacity[i] * direction)) / talos.effort_limit[6:]
+        assert ratio.max() == pytest.approx(1.0)  # one joint exactly at its limit, none beyond
+    # a Talos shoulder (22.3 N m) lets a hand push sideways with a few per cent of the body weight; a
+    # stretched leg holds the whole weight upwards through its joint axes (the knee is straight)
+    weight = talos.mass * talos.gravity
+    assert 0.02 < capacity[2] / weight < 0.15 and capacity[0] / weight > 2.0
+
+
 GO2 = {"urdf": "robots/go2_description/urdf/go2.urdf", "reference_posture": {"base": [0, 0, 0.3, 0, 0, 0, 1]},
        "end_effectors": [{"name": "lf_foot", "frame": "FL_foot"}]}
 

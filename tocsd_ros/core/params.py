@@ -73,6 +73,10 @@ class TrajOptSettings:
     # be feasible) is optimised on for this many iterations beyond what is left of its budget, so the
     # search does not lose it for want of the last few (trajopt.solve_schedule); 0 = only what is left.
     continuation_iterations: int = 50
+    # ... and so is a candidate that ends its budget with at most this many violated rows: it is optimised
+    # on, stopping at its first feasible iterate. The counts at the budget are bimodal: of 278 candidates
+    # of the 2026-12 handrail and chimney rounds, 0 (3), 1, 1, 66, then 1 123 and more.
+    near_miss_violations: int = 100
     # The polish only improves a feasible plan; bound what it may cost. 60 s: 20 s was about 25 iterations
     # on one machine and 10 on a 2.3x slower one, where a flat-ground polish then ended infeasible.
     polish_time_limit_s: float = 60.0
@@ -210,6 +214,9 @@ def validate_trajopt(t: TrajOptSettings) -> None:
     if not 0 <= t.continuation_iterations <= MAX_SOLVER_ITERATIONS:
         raise PlanningError(ErrorCode.INVALID_REQUEST, f"continuation_iterations = {t.continuation_iterations}; "
                             f"allowed 0..{MAX_SOLVER_ITERATIONS}")
+    if t.near_miss_violations < 0:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"near_miss_violations = {t.near_miss_violations}; "
+                            "allowed >= 0 (0: no near-miss continuation)")
     if not 1 <= t.nodes_per_free_phase <= 50:
         raise PlanningError(ErrorCode.INVALID_REQUEST,
                             f"nodes_per_free_phase = {t.nodes_per_free_phase}; allowed 1..50")

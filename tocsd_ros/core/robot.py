@@ -200,6 +200,23 @@ class RobotModel:
             points.append(placement.act(np.asarray(sphere.offset, float)))
         return np.array(points)
 
+    def force_capacity(self, q: np.ndarray, directions: Mapping[int, np.ndarray]) -> dict[int, float]:
+        """Per end-effector ``i``, the largest force (N) along the unit vector ``directions[i]`` that the
+        joints can hold at ``q`` within their effort limits (static share J^T f, gravity aside); inf where
+        no limited joint resists it."""
+        data = self.model.createData()
+        pin.computeJointJacobians(self.model, data, q)
+        pin.updateFramePlacements(self.model, data)
+        limits = self.effort_limit[6:]
+        out = {}
+        for i, direction in directions.items():
+            jac = pin.getFrameJacobian(self.model, data, self.model.getFrameId(self.end_effectors[i].frame),
+                                       pin.LOCAL_WORLD_ALIGNED)[:3, 6:]
+            torque = np.abs(jac.T @ direction)
+            loaded = torque > 1e-9
+            out[i] = float(np.min(limits[loaded] / torque[loaded])) if loaded.any() else np.inf
+        return out
+
     def frame_placements(self, q: np.ndarray) -> list[pin.SE3]:
         """World placements of the end-effector frames at configuration ``q``."""
         data = self.model.createData()

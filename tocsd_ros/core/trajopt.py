@@ -59,6 +59,7 @@ SURFACE_BLOCK = 4
 SWING_HEIGHT = 0.05  # m: apex of a swinging end-effector's arc in the initial guess
 POSTURE_TOLERANCE = 1e-4  # m: a final-posture contact point this close to where it must be is consistent
 INF = np.inf
+FULL_SHARE_CAPACITY = 2.0  # body weights: a limb that can hold this much gets a full share of the guess's load
 
 
 @dataclass
@@ -581,7 +582,10 @@ def node_targets(environment: Environment, nodes: CandidateNodes) -> np.ndarray:
 def initial_guess(environment: Environment, layout: Layout, base_par: BaseParameterization, robot: RobotModel,
                   configurations: np.ndarray, nodes: CandidateNodes) -> np.ndarray:
     """Variables from guessed configurations; the weight is shared by the loaded contacts of each node,
-    with enough normal force to sit inside each friction cone (walls carry weight by friction)."""
+    with enough normal force to sit inside each friction cone (walls carry weight by friction), each
+    contact's share in proportion to the force its limb can hold there (``RobotModel.force_capacity``):
+    an equal share put 0.8 body weights on a Talos hand on a chimney wall, 12-24x its shoulder's
+    effort limit, and Ipopt then spent its budget on torques, not on the motion."""
     x0 = np.zeros(layout.n_x)
     velocity, acceleration = spline_motion(robot, configurations, nodes.times)
     for k, q in enumerate(configurations):
@@ -591,13 +595,21 @@ def initial_guess(environment: Environment, layout: Layout, base_par: BaseParame
         x0[layout.velocity[k]] = velocity[k]
     x0[layout.acceleration] = acceleration
     up = np.array([0.0, 0.0, 1.0])
-    loaded = nodes.force_free
+    weight = robot.mass * robot.gravity
     for k in range(len(nodes.times)):
-        active = np.nonzero(loaded[k])[0]
-        for i in active:
+        directions = {}
+        for i in np.nonzero(nodes.force_free[k])[0]:
             srf = environment.surfaces[nodes.node_surface[k, i]]
             tangential = np.linalg.norm(up - (up @ srf.normal) * srf.normal)
-            x0[layout.force[k, i]] = (up + srf.normal * 1.2 * tangential / srf.friction) / len(active)
+            directions[i] = up + srf.normal * 1.2 * tangential / srf.friction  # 1 body weight upwards
+        if not directions:
+            continue
+        capacity = robot.force_capacity(configurations[k], {i: d / np.linalg.norm(d) for i, d in directions.items()})
+        # in body weights along each direction; an unlimited limb counts as strong as FULL_SHARE_CAPACITY
+        share = {i: min(capacity[i] / (weight * np.linalg.norm(d)), FULL_SHARE_CAPACITY) for i, d in directions.items()}
+        total = sum(share.values())
+        for i, direction in directions.items():
+            x0[layout.force[k, i]] = direction * (share[i] / total if total > 0 else 1.0 / len(directions))
     return x0
 
 
@@ -691,13 +703,19 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     result = TrajOptResult(violations=violations, fitness=penalty * violations, violated_groups=groups,
                            stats=solve_stats, trajectory=trajectory, warm_start=warm)
     left = budget - solve_stats.iterations + settings.continuation_iterations
+    between_nodes = "continuous_time" in groups
+    near_miss = not between_nodes and 0 < violations <= settings.near_miss_violations
     # not after interrupt_running_solves (cancel, time limit): the continuation's reset would drop it
-    if "continuous_time" in groups and stop_when_feasible and left > 0 and not problem.monitor.interrupted:
-        # The first feasible iterate is barely so; optimising on from it smooths the motion (kept only if
-        # it ends better: Ipopt first pushes the start off its bounds). Its time limit follows the
-        # iterations it gets, as a candidate's does, within what the candidate's cap leaves.
+    if (between_nodes or near_miss) and stop_when_feasible and left > 0 and not problem.monitor.interrupted:
+        # Feasible at the nodes only: the first feasible iterate is barely so, and optimising on from it
+        # smooths the motion. A near miss: optimise on until feasible (its own check between the nodes
+        # may then continue it within the same iterations: no further extension). Kept only if it ends
+        # better (Ipopt first pushes the start off its bounds); its time limit follows the iterations it
+        # gets, as a candidate's does, within what the candidate's cap leaves.
+        if near_miss:
+            continuation = dataclasses.replace(settings, continuation_iterations=0)
         more = _optimise_on(environment, goal, schedule, continuation, robot_name, left, warm, penalty,
-                            settings.candidate_time_limit_s - solve_time, solve_stats)
+                            settings.candidate_time_limit_s - solve_time, solve_stats, stop_when_feasible=near_miss)
         return more if more.violations < violations else dataclasses.replace(result, stats=more.stats)
     return result
 
@@ -719,10 +737,10 @@ def tightened_band(settings: TrajOptSettings, force_residual_mg: float) -> TrajO
 
 def _optimise_on(environment: Environment, goal: TaskGoal, schedule: ContactSchedule, settings: TrajOptSettings,
                  robot_name: str, budget: int, warm_start: dict, penalty: float, time_limit_s: float | None,
-                 before: SolveStats) -> TrajOptResult:
-    """Continue a candidate from its iterate without stopping at feasibility; stats cover both solves."""
+                 before: SolveStats, stop_when_feasible: bool) -> TrajOptResult:
+    """Continue a candidate from its iterate; stats cover both solves."""
     result = solve_schedule(environment, goal, schedule, settings, robot_name, budget, warm_start, penalty,
-                            stop_when_feasible=False,
+                            stop_when_feasible=stop_when_feasible,
                             time_limit_s=None if time_limit_s is None else max(time_limit_s, 1.0))
     stats = dataclasses.replace(result.stats, iterations=before.iterations + result.stats.iterations,
                                 build_time_s=before.build_time_s, setup_time_s=before.setup_time_s,
