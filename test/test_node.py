@@ -437,17 +437,20 @@ def test_replay_republishes_the_recorded_trajectory(client, first_plan):
     recorded = deserialize_message(_recorded_raw(first_plan.recording_path, "/tocsd/joint_trajectory"),
                                    JointTrajectory)
     from tf2_msgs.msg import TFMessage
-    from tocsd_ros.io.recording import load_plan
+    from visualization_msgs.msg import MarkerArray
+    from tocsd_ros.io.recording import TOPICS, load_plan
 
     traj = load_plan(first_plan.recording_path).trajectory
     latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     received, states, tfs = [], [], []
     subs = [client.node.create_subscription(JointTrajectory, "/tocsd/joint_trajectory", received.append, latched),
             client.node.create_subscription(JointState, "/joint_states", states.append, 1000),
-            client.node.create_subscription(TFMessage, "/tf", tfs.append, 1000)]
-    # Wait until the subscriptions are matched, then replay at real time so nothing is dropped.
+            client.node.create_subscription(TFMessage, "/tf", tfs.append, 1000),
+            client.node.create_subscription(MarkerArray, TOPICS["markers"][0], lambda _: None, 10)]
+    # The replay waits until every volatile topic is subscribed (a fixed 2 s lost every joint state once,
+    # in a full suite), then replays at 10x real time.
     proc = subprocess.Popen([str(VENV_BIN / "replay"), first_plan.recording_path, "--rate", "10", "--hold", "3",
-                             "--start-delay", "2"],
+                             "--start-delay", "30"],
                             env=_ros_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         n = len(traj.times)

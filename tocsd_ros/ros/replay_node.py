@@ -37,7 +37,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--hold", type=float, default=2.0,
                         help="seconds to stay up after the last pass, for late subscribers (default 2)")
     parser.add_argument("--start-delay", type=float, default=0.0,
-                        help="seconds to wait before the first pass, so that subscribers can connect (default 0)")
+                        help="seconds to wait at most before the first pass, ending as soon as every replayed "
+                             "volatile topic (joint states, tf, markers) has a subscriber (default 0: start at once)")
     args = parser.parse_args(argv)
     if args.rate < 0 or args.hold < 0 or args.start_delay < 0:
         parser.error("--rate, --hold and --start-delay must be >= 0")
@@ -79,6 +80,11 @@ class ReplayNode(Node):
             self.publishers_by_topic[topic] = self.create_publisher(
                 msg_type, topic, latched if topic in latched_topics else 50)
         self.messages = [m for m in messages if m[0] in self.publishers_by_topic]
+        self.live_publishers = [pub for topic, pub in self.publishers_by_topic.items() if topic not in latched_topics]
+
+    def live_topics_subscribed(self) -> bool:
+        """Whether every volatile topic has a subscriber (latched ones reach late subscribers anyway)."""
+        return all(pub.get_subscription_count() > 0 for pub in self.live_publishers)
 
     def play(self, rate: float) -> None:
         """One pass: publish each message at its recorded offset from the first, divided by ``rate``."""
@@ -108,8 +114,9 @@ def replay_main(argv: list[str] | None = None) -> int:
         node = ReplayNode(messages)
         node.get_logger().info(f"replaying {len(node.messages)} messages from {args.file} "
                                f"(rate {args.rate or 'max'}{', loop' if args.loop else ''})")
+        # Discovery takes longer on a loaded machine (a fixed 2 s once lost every volatile message).
         deadline = time.monotonic() + args.start_delay
-        while rclpy.ok() and time.monotonic() < deadline:
+        while rclpy.ok() and time.monotonic() < deadline and not node.live_topics_subscribed():
             rclpy.spin_once(node, timeout_sec=0.05)
         while True:
             node.play(args.rate)
