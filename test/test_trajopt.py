@@ -303,8 +303,8 @@ def test_near_miss_is_optimised_on_until_feasible(robot: RobotModel, flat) -> No
     assert more.violations == 0, more.violated_groups
     assert budget < more.stats.iterations <= budget + TANGENT.continuation_iterations
     assert more.stats.status == "Stopped_At_Feasible_Iterate"
-    assert_physical(physics_check(robot, flat, more.trajectory), robot, wrench_tolerance_n=TANGENT.violation_tolerance
-                    * robot.mass * robot.gravity)
+    assert_physical(physics_check(robot, flat, more.trajectory), robot,
+                    wrench_tolerance_n=TANGENT.violation_tolerance * robot.mass * robot.gravity)
 
 
 # --- surface assignment ---------------------------------------------------------------------------

@@ -597,19 +597,20 @@ def initial_guess(environment: Environment, layout: Layout, base_par: BaseParame
     up = np.array([0.0, 0.0, 1.0])
     weight = robot.mass * robot.gravity
     for k in range(len(nodes.times)):
-        directions = {}
+        lifting = {}  # per loaded contact: the force (in body weights) that lifts one body weight
         for i in np.nonzero(nodes.force_free[k])[0]:
             srf = environment.surfaces[nodes.node_surface[k, i]]
             tangential = np.linalg.norm(up - (up @ srf.normal) * srf.normal)
-            directions[i] = up + srf.normal * 1.2 * tangential / srf.friction  # 1 body weight upwards
-        if not directions:
+            lifting[i] = up + srf.normal * 1.2 * tangential / srf.friction
+        if not lifting:
             continue
-        capacity = robot.force_capacity(configurations[k], {i: d / np.linalg.norm(d) for i, d in directions.items()})
-        # in body weights along each direction; an unlimited limb counts as strong as FULL_SHARE_CAPACITY
-        share = {i: min(capacity[i] / (weight * np.linalg.norm(d)), FULL_SHARE_CAPACITY) for i, d in directions.items()}
+        length = {i: np.linalg.norm(f) for i, f in lifting.items()}
+        capacity = robot.force_capacity(configurations[k], {i: f / length[i] for i, f in lifting.items()})
+        # how many such forces the limb holds; an unlimited limb counts as strong as FULL_SHARE_CAPACITY
+        share = {i: min(capacity[i] / (weight * length[i]), FULL_SHARE_CAPACITY) for i in lifting}
         total = sum(share.values())
-        for i, direction in directions.items():
-            x0[layout.force[k, i]] = direction * (share[i] / total if total > 0 else 1.0 / len(directions))
+        for i, force in lifting.items():
+            x0[layout.force[k, i]] = force * (share[i] / total if total > 0 else 1.0 / len(lifting))
     return x0
 
 
