@@ -16,7 +16,6 @@ from tocsd_ros.core.params import TaskGoal, TrajOptSettings, load_scenario
 from tocsd_ros.core.result import PhysicsCheck, TrajOptResult
 from tocsd_ros.core.robot import RobotModel, load_robot
 from tocsd_ros.core.schedule import make_phase, phase_from_dict
-from tocsd_ros.core.transcription import SDF_SMOOTHING
 from tocsd_ros.core.verify import physics_check
 
 ITERATIONS = 200
@@ -53,13 +52,6 @@ CT_BASE_FORCE_MG = 0.1
 # Joint speeds are bounded at the nodes and interval midpoints; the quadratic between them may peak a
 # little above (never more than this).
 CT_JOINT_VELOCITY_RATIO = 1.05
-
-
-def box_distance_rounding(smallest_extent: float) -> float:
-    """Upper bound (m) on how much the TO's rounded box distance (transcription.surface_clearance)
-    overestimates the exact one at a face, edge or corner of a solid: a point this deep can count as
-    clear (corner: sqrt(3 (eps/2)^2 + eps^2) - eps; face: eps^2 / extent)."""
-    return (np.sqrt(1.75) - 1.0) * SDF_SMOOTHING + SDF_SMOOTHING ** 2 / smallest_extent
 
 
 def assert_physical(check: PhysicsCheck, robot: RobotModel, integration_tolerance: float = 1e-6,
@@ -237,13 +229,9 @@ def test_handrail_walk_holds_between_the_nodes(robot: RobotModel) -> None:
     # feet and hands), joint speeds at 1.03 of their limits between the nodes (bounded at nodes and
     # midpoints only). The solve stops at its first feasible iterate: the node rows hold to the TO's own
     # tolerance (of m g; 9.3e-3 N allowed), not to a converged solve's 1e-3 N.
-    # A hand may rest up to the box distance's rounding inside a 2 cm rail (measured: 0.16 mm at the node
-    # before its touchdown, within the rounding's bound of 0.37 mm).
     weight = robot.mass * robot.gravity
-    rail = min(min(s.thickness, 2 * s.half_length_v) for s in env.surfaces if s.is_solid)
     assert_physical(physics_check(robot, env, tr), robot,
-                    wrench_tolerance_n=scenario.trajopt.violation_tolerance * weight,
-                    penetration_tolerance=box_distance_rounding(rail))
+                    wrench_tolerance_n=scenario.trajopt.violation_tolerance * weight)
 
 
 def test_physics_check_detects_wrong_forces(walk_tangent: TrajOptResult, robot: RobotModel, flat) -> None:

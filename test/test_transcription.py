@@ -7,8 +7,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from tocsd_ros.core.environment import make_surface
 from tocsd_ros.core.robot import load_robot
-from tocsd_ros.core.transcription import FAMILIES, ProblemShape, build_nlp
+from tocsd_ros.core.trajopt import surface_values
+from tocsd_ros.core.transcription import (FAMILIES, ProblemShape, build_nlp, solid_clearance_overestimate,
+                                          surface_clearance)
 
 
 @pytest.fixture(scope="module")
@@ -45,3 +48,31 @@ def test_assembled_jacobian_and_hessian_match_casadi(problem) -> None:
     hess = derivatives["hess_lag"](x_value, p_value, 0.7, lam_g_value)
     np.testing.assert_allclose(np.asarray(ca.densify(jac)), jac_expected, rtol=1e-8, atol=1e-8)
     np.testing.assert_allclose(np.asarray(ca.densify(hess)), hess_expected, rtol=1e-7, atol=1e-7)
+
+
+@pytest.mark.parametrize("half_extents", [(1.5, 0.01, 0.01), (0.3, 0.3, 0.001), (0.0005, 0.0005, 0.15)])
+def test_a_solid_reads_clear_at_most_its_bound_inside(half_extents) -> None:
+    """The rounded box distance of the NLP against Surface.signed_distance: no point inside the solid
+    reads more than ``solid_clearance_overestimate`` (the lower bound a solid's clearance rows get), the
+    bound is reached at its corners, and outside the rounding keeps within 1 mm of the truth."""
+
+    hu, hv, half_thickness = half_extents
+    surface = make_surface("bar", (0.2, -0.1, 0.9), (0, 0, 1), (1, 0, 0), hu, hv, 0.8, thickness=2 * half_thickness)
+    point = ca.SX.sym("p", 3)
+    clearance = ca.Function("clearance", [point], [surface_clearance(point, 0.0, ca.DM(surface_values(surface)))])
+    rng = np.random.default_rng(3)
+    half = np.array(half_extents)
+    centre = np.array([0.2, -0.1, 0.9 - half_thickness])
+    local = rng.uniform(-1.0, 1.0, (20000, 3)) * half
+    face = rng.integers(0, 3, 10000)  # the first half pushed onto a face each
+    local[np.arange(10000), face] = np.sign(local[np.arange(10000), face]) * half[face]
+    corners = np.array([[su, sv, sn] for su in (-1, 1) for sv in (-1, 1) for sn in (-1, 1)]) * half
+    inside = centre + np.vstack([local, corners])
+    rounded = np.asarray(clearance.map(len(inside))(inside.T)).ravel()
+    bound = solid_clearance_overestimate(half_extents)
+    assert rounded.max() <= bound + 1e-12  # reached at the corners
+    assert rounded.max() >= 0.99 * bound
+    outside = centre + rng.uniform(-1.0, 1.0, (20000, 3)) * (half + 0.05)
+    outside = outside[surface.signed_distance(outside) > 0]
+    np.testing.assert_allclose(np.asarray(clearance.map(len(outside))(outside.T)).ravel(),
+                               surface.signed_distance(outside), atol=1e-3)

@@ -23,7 +23,8 @@ Contacts on the nodes (first-order-hold forces): a stance covers the intervals o
 first node (touchdown) puts the point on the surface patch at rest, every stance interval keeps the
 point where it was, and the force may be non-zero only on nodes inside the stance (it ramps from and to
 zero over the first and last interval). Clearance: every body (end-effector points and the robot's
-collision spheres) keeps out of every solid, and above every thin surface whose patch covers its home
+collision spheres) keeps out of every solid (by the bound of its rounded distance's error,
+``solid_clearance_overestimate``), and above every thin surface whose patch covers its home
 point (its initial position carried along the base's reference line), at the nodes and at the
 interval midpoints; a limb is not kept from the surface its end-effector touches.
 """
@@ -52,7 +53,7 @@ from .schedule import ContactSchedule
 from .codegen import cached_derivatives, is_cached
 from .continuous import continuous_check, exceeded_limits
 from .transcription import (MID_FORCE_SQUARED_ROW, PARAMETERIZATIONS, BaseParameterization, Layout, ProblemShape,
-                            build_nlp, formulation_key, sizes_for)
+                            build_nlp, formulation_key, sizes_for, solid_clearance_overestimate)
 
 GUARD_MARGIN = 0.05  # m: a thin surface guards its patch plus this margin
 SURFACE_BLOCK = 4
@@ -466,12 +467,15 @@ def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoa
     for k, i in zip(*np.nonzero(lift_off)):
         equal(rows["touchdown"][k, i])
     touching_node = nodes.node_surface[:, :, None] == np.arange(n_s)  # (K+1, E, S)
+    # A solid's rounded distance reads clear a fraction of a millimetre inside it: keep bodies that far out.
+    clear_of = np.array([solid_clearance_overestimate([s.half_length_u, s.half_length_v, 0.5 * s.thickness])
+                         if s.is_solid else 0.0 for s in environment.surfaces])
     for k in range(1, len(nodes.times)):
         active = clearance_active(robot, environment, nodes.home[k], touching_node[k])
-        lbg[rows["clearance"][k, :, :n_s][active]] = 0.0
+        lbg[rows["clearance"][k, :, :n_s]] = np.where(active, clear_of, -INF)
     for k in range(len(nodes.times) - 1):
         active = clearance_active(robot, environment, nodes.home_mid[k], touching_node[k] | touching_node[k + 1])
-        lbg[rows["clearance_mid"][k, :, :n_s][active]] = 0.0
+        lbg[rows["clearance_mid"][k, :, :n_s]] = np.where(active, clear_of, -INF)
     equal(rows["goal_position"])
     if goal.constrain_full_posture:
         equal(rows["goal_rotation"])
@@ -499,7 +503,7 @@ def _drop_rows_implied_by_final_posture(environment: Environment, nodes: Candida
             lbg[rows["slot"][onset, i, 0]], ubg[rows["slot"][onset, i, 0]] = -INF, INF
 
 
-def _surface_values(surface: Surface) -> np.ndarray:
+def surface_values(surface: Surface) -> np.ndarray:
     return np.concatenate([surface.origin, surface.normal, surface.axis_u,
                            [surface.half_length_u, surface.half_length_v, surface.thickness,
                             1.0 if surface.is_solid else 0.0]])
@@ -519,7 +523,7 @@ def parameters(environment: Environment, settings: TrajOptSettings, layout: Layo
     # inactive slots get a valid, unused geometry (surface 0)
     p[layout.p_slot] = slot_values[np.maximum(nodes.node_surface, 0)]
     p[layout.p_slot[..., 13]] = nodes.in_contact
-    surface_rows = np.array([_surface_values(s) for s in environment.surfaces])
+    surface_rows = np.array([surface_values(s) for s in environment.surfaces])
     padding = np.tile(surface_rows[:1], (shape.n_surfaces - len(surface_rows), 1))
     p[layout.p_surface] = np.vstack([surface_rows, padding])
     goal_position = nodes.q0[0:3] + nodes.displacement

@@ -213,6 +213,17 @@ def surface_clearance(point: ca.SX, radius: float, surface: ca.SX) -> ca.SX:
     return solid * (outside + inside) + (1 - solid) * height - radius
 
 
+def solid_clearance_overestimate(half_extents: np.ndarray) -> float:
+    """Upper bound (m) of ``surface_clearance`` over the points inside a solid of these half extents
+    (u, v, thickness / 2): the rounding lets a point this deep read clear. On the box's boundary each
+    rounded excess is at most sqrt(h^2 + eps^2) - h, and the rounded distance increases with each excess;
+    the bound is reached at the corners (0.34 mm for a 2 cm bar, 0.69 mm for a 1 mm needle)."""
+    h = np.asarray(half_extents, float)
+    excess = np.sqrt(h * h + SDF_SMOOTHING ** 2) - h
+    positive = 0.5 * (excess + np.sqrt(excess * excess + SDF_SMOOTHING ** 2))
+    return float(np.sqrt(np.sum(positive * positive) + SDF_SMOOTHING ** 2) - SDF_SMOOTHING)
+
+
 # ------------------------------------------------------------------------------------------------
 # Shape, sizes and layout
 # ------------------------------------------------------------------------------------------------
