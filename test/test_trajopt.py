@@ -225,9 +225,9 @@ def test_handrail_walk_holds_between_the_nodes(robot: RobotModel) -> None:
     assert tr.q[-1, 0] == pytest.approx(tr.q[0, 0] + 3.0, abs=1e-4)
     rails = [tr.surface_names.index(n) for n in ("left_rail", "right_rail")]
     assert set(np.unique(tr.surface[:, 2:][tr.contact[:, 2:]])) <= set(rails)
-    # measured: feasible at iteration 131 (61 when the initial guess shared the weight equally between
-    # feet and hands), joint speeds at 1.03 of their limits between the nodes (bounded at nodes and
-    # midpoints only). The solve stops at its first feasible iterate: the node rows hold to the TO's own
+    # measured: feasible at iteration 26 (131 before solids kept bodies out by their rounding's bound, 61
+    # with equal force shares in the initial guess); joint speeds may pass their limits a little between
+    # the nodes (bounded at nodes and midpoints only). The solve stops at its first feasible iterate: the node rows hold to the TO's own
     # tolerance (of m g; 9.3e-3 N allowed), not to a converged solve's 1e-3 N.
     weight = robot.mass * robot.gravity
     assert_physical(physics_check(robot, env, tr), robot,
