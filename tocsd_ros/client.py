@@ -217,7 +217,9 @@ class PlanHandle:
         self._client = client
         self._goal = goal_handle
         self.progress = progress
-        self._result_future = goal_handle.get_result_async()
+        self._result_future = client._in_spinner(goal_handle.get_result_async, client.wait_s)
+        if self._result_future is None:
+            raise TimeoutError(f"the result request could not be sent in {client.wait_s} s")
 
     @property
     def done(self) -> bool:
@@ -225,7 +227,8 @@ class PlanHandle:
 
     def cancel(self, timeout_s: float = 10.0) -> bool:
         """Ask the node to cancel; True if it accepted (the result then comes as canceled)."""
-        response = self._client._wait(self._goal.cancel_goal_async(), timeout_s)
+        request = self._client._in_spinner(self._goal.cancel_goal_async, timeout_s)
+        response = None if request is None else self._client._wait(request, timeout_s)
         return response is not None and len(response.goals_canceling) > 0
 
     def result(self, timeout_s: float | None = None) -> PlanOutcome:
@@ -283,6 +286,14 @@ class PlanClient:
         if not done.wait(timeout_s):
             return None
         return future.result()
+
+    def _in_spinner(self, call: Callable[[], Any], timeout_s: float | None) -> Any:
+        """Run ``call`` on the spinner thread; what it returns, or None after ``timeout_s``. Jazzy's
+        rclpy ActionClient sends a request first and registers its future after, without a lock: a
+        response the spinner takes in between is dropped ("Ignoring unexpected goal response", seen once
+        in a full suite) and the call never completes. Action requests therefore go out from the thread
+        that spins."""
+        return self._wait(self._executor.create_task(call), timeout_s)
 
     def close(self) -> None:
         import rclpy
@@ -343,8 +354,9 @@ class PlanClient:
             if on_progress is not None:
                 on_progress(message.feedback.progress)
 
-        handle = self._wait(self._action.send_goal_async(goal, feedback_callback=feedback),
-                            self.wait_s if timeout_s is None else timeout_s)
+        wait_s = self.wait_s if timeout_s is None else timeout_s
+        sent = self._in_spinner(lambda: self._action.send_goal_async(goal, feedback_callback=feedback), wait_s)
+        handle = None if sent is None else self._wait(sent, wait_s)
         if handle is None or not handle.accepted:
             raise RuntimeError("the planner did not accept the goal")
         return PlanHandle(self, handle, progress)
