@@ -55,13 +55,13 @@ CT_JOINT_VELOCITY_RATIO = 1.05
 
 
 def assert_physical(check: PhysicsCheck, robot: RobotModel, integration_tolerance: float = 1e-6,
-                    wrench_tolerance_n: float = 1e-3, penetration_tolerance: float = 1e-5) -> None:
+                    wrench_tolerance_n: float = 1e-3) -> None:
     weight = robot.mass * robot.gravity
     assert check.max_base_wrench_residual < wrench_tolerance_n, check
     assert check.worst_effort_ratio <= 1 + 1e-6, check
     assert check.worst_friction_violation <= 1e-6 * weight, check
     assert check.max_contact_drift < 1e-5, check
-    assert check.max_penetration < penetration_tolerance, check
+    assert check.max_penetration < 1e-5, check
     assert check.max_integration_residual < integration_tolerance, check
     # between the nodes, integrated at 1 ms under the plan's own first-order hold
     assert check.ct_interpolation == "first_order_hold" and check.ct_step_s <= 1e-3, check
@@ -227,8 +227,8 @@ def test_handrail_walk_holds_between_the_nodes(robot: RobotModel) -> None:
     assert set(np.unique(tr.surface[:, 2:][tr.contact[:, 2:]])) <= set(rails)
     # measured: feasible at iteration 26 (131 before solids kept bodies out by their rounding's bound, 61
     # with equal force shares in the initial guess); joint speeds may pass their limits a little between
-    # the nodes (bounded at nodes and midpoints only). The solve stops at its first feasible iterate: the node rows hold to the TO's own
-    # tolerance (of m g; 9.3e-3 N allowed), not to a converged solve's 1e-3 N.
+    # the nodes (bounded at nodes and midpoints only). The solve stops at its first feasible iterate: the
+    # node rows hold to the TO's own tolerance (of m g; 9.3e-3 N allowed), not to a converged solve's 1e-3 N.
     weight = robot.mass * robot.gravity
     assert_physical(physics_check(robot, env, tr), robot,
                     wrench_tolerance_n=scenario.trajopt.violation_tolerance * weight)
