@@ -93,7 +93,24 @@ def test_count_violations_on_hand_made_arrays() -> None:
     x_inf = np.array([0.5, 0.5, 0.5, 0.5, -inf, 1.0])
     x_mask, _ = trajopt.count_violations(x_inf, g, args, tol)
     assert not x_mask.any()
+    # the largest excess over the bounds, NaN counting as infinitely far
+    assert trajopt.largest_violation(x, g, args) == np.inf
+    finite_x, finite_g = np.nan_to_num(x, nan=0.5), np.nan_to_num(g, nan=0.0)
+    assert trajopt.largest_violation(finite_x, finite_g, args) == pytest.approx(2 * tol)
 
+
+def test_progress_check_stops_only_at_its_iterate_without_progress() -> None:
+    check = trajopt.ProgressCheck(iteration=30, window=10, ratio=0.5)
+    falling = list(np.geomspace(20.0, 0.1, 31))  # 20 -> 0.1 over 30 iterations: 0.17 x per 10
+    flat_tail = [20.0] * 20 + [10.0] * 11  # halved by iterate 20, then stuck
+    assert not check.stalled(falling)
+    assert check.stalled(flat_tail)
+    near = [x * 0.05 for x in flat_tail]  # as slow, but close to feasible: may still get there
+    assert near[-1] < trajopt.FAR_FROM_FEASIBLE and not check.stalled(near)
+    assert not check.stalled(flat_tail[:30]) and not check.stalled(flat_tail + [10.0])  # other iterates
+    settings = TrajOptSettings()
+    assert trajopt.progress_check(settings) == trajopt.ProgressCheck(30, 10, 0.5)
+    assert trajopt.progress_check(dataclasses.replace(settings, progress_check_iteration=0)) is None
 
 
 def test_intervals_follow_the_phase_durations(robot: RobotModel) -> None:
@@ -145,7 +162,9 @@ def test_candidate_time_limit_follows_this_machines_iteration_time() -> None:
 @pytest.mark.parametrize("field, value", [("midpoint_wrench_band", 0.0), ("midpoint_wrench_band", 1.5),
                                           ("mu_init", 0.0), ("limit_base_force_mg", 0.0),
                                           ("candidate_stall_factor", 0.5), ("continuation_iterations", -1),
-                                          ("near_miss_violations", -1)])
+                                          ("near_miss_violations", -1), ("progress_check_iteration", -1),
+                                          ("progress_window", 0), ("progress_window", 31), ("progress_ratio", 0.0),
+                                          ("progress_ratio", 1.5)])
 def test_invalid_trajopt_settings_are_refused_with_what_is_allowed(field: str, value: float) -> None:
     from tocsd_ros.core.errors import ErrorCode, PlanningError
     from tocsd_ros.core.params import validate_trajopt
@@ -233,6 +252,25 @@ def test_handrail_walk_holds_between_the_nodes(robot: RobotModel) -> None:
     assert_physical(physics_check(robot, env, tr), robot,
                     wrench_tolerance_n=scenario.trajopt.violation_tolerance * weight)
 
+
+def test_a_candidate_without_progress_is_judged_at_its_check(robot: RobotModel) -> None:
+    """A handrail sequence the search sampled (seed 9's fifth candidate, 2026-12-19): two flight phases of
+    0.38 and 0.49 s. Its largest violation falls only from 10 to 9.5 between iterates 20 and 30, so it is
+    stopped at 30 and judged on its least-violated iterate, which is its initial guess (at 50 iterations:
+    the same)."""
+    scenario = load_scenario("handrails")
+    env = make_environment(scenario.environment)
+    LF, RF, LH, RH = robot.ee_names
+    contacts = [[RF], [LF], [LH], [LH, RH], [LF, RF, LH], [], [RF], [RH], [], [LH]]
+    durations = [0.394, 0.705, 0.409, 0.205, 0.239, 0.377, 0.705, 0.202, 0.489, 0.29]
+    schedule = (tuple(phase_from_dict(p, robot.ee_names, fixed=True) for p in scenario.leading_phases)
+                + tuple(make_phase(c, d, robot.ee_names) for c, d in zip(contacts, durations))
+                + tuple(phase_from_dict(p, robot.ee_names, fixed=True) for p in scenario.trailing_phases))
+    judged = trajopt.solve_schedule(env, scenario.goal, schedule, scenario.trajopt)
+    assert judged.stats.status == "Stopped_Without_Progress"
+    assert judged.stats.iterations == scenario.trajopt.progress_check_iteration
+    guess = trajopt.solve_schedule(env, scenario.goal, schedule, scenario.trajopt, max_iterations=0)
+    assert judged.violations == guess.violations > scenario.trajopt.near_miss_violations
 
 def test_physics_check_detects_wrong_forces(walk_tangent: TrajOptResult, robot: RobotModel, flat) -> None:
     tr = walk_tangent.trajectory

@@ -87,6 +87,15 @@ class TrajOptSettings:
     # 50 iterations, and cut every candidate at 22-47 iterations on a 2.3x slower one.
     candidate_time_limit_s: float = 180.0
     candidate_stall_factor: float = 2.0
+    # A candidate's first solve makes no progress when at iterate progress_check_iteration its largest
+    # violation is still above 1 (scaled rows) and above progress_ratio x what it was progress_window
+    # iterates earlier; it is judged there (trajopt.ProgressCheck; 0 = never). Measured on 48 recorded
+    # handrail candidates (2026-12-19, iterates 20 to 30): the 10 that came within 19 rows of feasible and
+    # were still in their first solve fell to 0.01-0.43 x (the 5 feasible within 50 iterations: 0.12-0.27 x),
+    # 25 of the 37 that stayed 669 rows or more away stayed above 0.5 x and 2.0 (20 iterations saved each).
+    progress_check_iteration: int = 30
+    progress_window: int = 10
+    progress_ratio: float = 0.5
     nodes_per_free_phase: int = 6
     fixed_phase_dt: float = 0.1  # nominal step of the scenario's fixed phases
     violation_tolerance: float = 1e-5
@@ -231,6 +240,14 @@ def validate_trajopt(t: TrajOptSettings) -> None:
     if _finite(t.candidate_stall_factor, "candidate_stall_factor") < 1:
         raise PlanningError(ErrorCode.INVALID_REQUEST, f"candidate_stall_factor = {t.candidate_stall_factor}; "
                             "allowed >= 1 (a candidate gets at least its budget at the typical iteration time)")
+    if not 0 <= t.progress_check_iteration <= MAX_SOLVER_ITERATIONS:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"progress_check_iteration = {t.progress_check_iteration}; "
+                            f"allowed 0..{MAX_SOLVER_ITERATIONS} (0: no progress check)")
+    if t.progress_check_iteration and not 1 <= t.progress_window <= t.progress_check_iteration:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"progress_window = {t.progress_window}; "
+                            f"allowed 1..progress_check_iteration ({t.progress_check_iteration})")
+    if not 0 < _finite(t.progress_ratio, "progress_ratio") <= 1:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"progress_ratio = {t.progress_ratio}; allowed (0, 1]")
     if not 0 < _finite(t.midpoint_wrench_band, "midpoint_wrench_band") <= 1:
         raise PlanningError(ErrorCode.INVALID_REQUEST, f"midpoint_wrench_band = {t.midpoint_wrench_band}; allowed "
                             "(0, 1] (m g; 0 would make the midpoint rows nearly dependent on the node rows)")

@@ -93,25 +93,56 @@ def stall_time_limit(requested_s: float | None, budget: int, stall_factor: float
     return min(requested_s, stall_factor * budget * statistics.median(iteration_seconds))
 
 
+# Rows are scaled (m, rad, body weights): a candidate whose largest violation is above this is still far
+# from feasible; one below it may be converging slowly and is never cut short.
+FAR_FROM_FEASIBLE = 1.0
+
+
+@dataclass(frozen=True)
+class ProgressCheck:
+    """A candidate makes no progress when, at iterate ``iteration``, its largest violation is still far
+    from feasible and above ``ratio`` x what it was ``window`` iterates earlier: it is judged there on its
+    least-violated iterate (its violation count never falls below its initial guess's, so the rest of its
+    budget would not change its rank)."""
+    iteration: int
+    window: int
+    ratio: float
+
+    def stalled(self, largest: list[float]) -> bool:
+        taken = len(largest) - 1  # largest[0] is the starting point's
+        return (taken == self.iteration and largest[-1] > FAR_FROM_FEASIBLE
+                and largest[-1] > self.ratio * largest[-1 - self.window])
+
+
+def progress_check(settings: TrajOptSettings) -> ProgressCheck | None:
+    if settings.progress_check_iteration == 0:
+        return None
+    return ProgressCheck(settings.progress_check_iteration, settings.progress_window, settings.progress_ratio)
+
+
 class IterateMonitor(ca.Callback):
     """Watches Ipopt's iterates: per-solve iteration budget (max_iter is fixed when a solver is built),
     the iterate with the fewest violations (latest on ties), and an early stop at the first feasible
-    iterate, which is all the search needs to know (the polish step optimises further), and an optional
-    wall-clock limit (a polish that stalls in inertia corrections must not dominate a plan)."""
+    iterate, which is all the search needs to know (the polish step optimises further), an optional
+    wall-clock limit (a polish that stalls in inertia corrections must not dominate a plan), and an
+    optional ``ProgressCheck``."""
 
     def __init__(self, n_x: int, n_g: int, n_p: int) -> None:
         ca.Callback.__init__(self)
         self.sizes = {"x": n_x, "lam_x": n_x, "g": n_g, "lam_g": n_g, "p": n_p, "lam_p": n_p, "f": 1}
-        self.reset(0, None, 0.0, False, None)
+        self.reset(0, None, 0.0, False, None, None)
         self.construct("iterate_monitor", {})
 
     def reset(self, budget: int, bounds: dict | None, tolerance: float, stop_when_feasible: bool,
-              time_limit_s: float | None) -> None:
+              time_limit_s: float | None, progress: ProgressCheck | None) -> None:
         self.budget, self.bounds, self.tolerance = budget, bounds, tolerance
         self.stop_when_feasible = stop_when_feasible
         self.deadline = None if time_limit_s is None else time.monotonic() + time_limit_s
+        self.progress = progress
         self.count = 0
         self.best: dict | None = None
+        self.largest: list[float] = []  # largest violation per iterate
+        self.stalled = False
 
     def interrupt(self) -> None:
         """Stop the running solve at its next iterate (until the next ``reset``)."""
@@ -143,8 +174,10 @@ class IterateMonitor(ca.Callback):
         violations = int(np.count_nonzero(x_mask) + np.count_nonzero(g_mask))
         if self.best is None or violations <= self.best["violations"]:
             self.best = {**values, "violations": violations, "iteration": self.count - 1}
+        self.largest.append(largest_violation(values["x"], values["g"], self.bounds))
+        self.stalled = self.progress is not None and self.progress.stalled(self.largest)
         # Ipopt calls back once at iteration 0, so `count - 1` iterations have been taken.
-        done = (self.count - 1 >= self.budget or (self.stop_when_feasible and violations == 0)
+        done = (self.count - 1 >= self.budget or (self.stop_when_feasible and violations == 0) or self.stalled
                 or (self.deadline is not None and time.monotonic() > self.deadline))
         return [1 if done else 0]
 
@@ -626,6 +659,15 @@ def count_violations(x: np.ndarray, g: np.ndarray, args: dict, tolerance: float)
     return outside(x, args["lbx"], args["ubx"]), outside(g, args["lbg"], args["ubg"])
 
 
+def largest_violation(x: np.ndarray, g: np.ndarray, args: dict) -> float:
+    """The largest distance of a variable or constraint outside its bounds (scaled units; NaN: inf)."""
+    def excess(value: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+        outside = np.fmax(np.fmax(lo - value, value - hi), 0.0)
+        return float(np.inf if np.isnan(value).any() else outside.max(initial=0.0))
+
+    return max(excess(x, args["lbx"], args["ubx"]), excess(g, args["lbg"], args["ubg"]))
+
+
 def _violated_groups(layout: Layout, g_mask: np.ndarray, x_mask: np.ndarray) -> dict[str, int]:
     groups = {name: int(np.count_nonzero(g_mask[index])) for name, index in layout.rows.items()}
     groups["variable_bounds"] = int(np.count_nonzero(x_mask))
@@ -668,7 +710,11 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     budget = settings.max_solver_iterations if max_iterations is None else max_iterations
     time_limit_s = stall_time_limit(time_limit_s, budget, settings.candidate_stall_factor,
                                     problem.iteration_seconds)
-    problem.monitor.reset(budget, setup["args"], settings.violation_tolerance, stop_when_feasible, time_limit_s)
+    # the search's verdict on a fresh candidate: a continuation or polish starts from an iterate that has
+    # already shown its progress, and a solve to convergence is not asked whether it gets feasible
+    progress = progress_check(settings) if warm_start is None and stop_when_feasible else None
+    problem.monitor.reset(budget, setup["args"], settings.violation_tolerance, stop_when_feasible, time_limit_s,
+                          progress)
     start = time.perf_counter()
     sol = problem.solver(**setup["args"])
     first_solve = problem.solves == 0
@@ -690,6 +736,8 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     status = str(stats.get("return_status"))
     if status == "User_Requested_Stop" and violations == 0 and stop_when_feasible:
         status = "Stopped_At_Feasible_Iterate"
+    elif status == "User_Requested_Stop" and problem.monitor.stalled:
+        status = "Stopped_Without_Progress"
     solve_stats = SolveStats(status=status, iterations=int(stats.get("iter_count", 0)),
                              build_time_s=problem.build_time_s if first_solve else 0.0, setup_time_s=setup_time,
                              solve_time_s=solve_time, function_eval_time_s=float(eval_time),
