@@ -370,3 +370,29 @@ def test_assign_surfaces_chimney(robot: RobotModel) -> None:
     for phase, row in zip(schedule[2:], table[2:]):  # pinned onto the walls, then kept (also after a swing)
         for name, surface in zip(robot.ee_names, row):
             assert surface == (wall[name] if name in phase.contacts else None), (phase, row)
+
+
+def test_assign_surfaces_climbs_onto_a_step_and_ends_where_the_goal_is() -> None:
+    """A Go2 trot onto the 10 cm step: a foot whose reference point is over the step takes its top (the
+    ground under it is inside the step), and a stance that lasts to the end takes the surface where the
+    final posture puts it, the step (a hind foot's reference point is still 3 cm before the step then)."""
+    go2 = load_robot("go2")
+    scenario = load_scenario("go2_step")
+    env = make_environment(scenario.environment, (), go2.ee_names, go2.surface_kinds)
+    LF, RF, LH, RH = go2.ee_names
+    free = tuple(make_phase([LF, RH] if j % 2 == 0 else [RF, LH], 0.25, go2.ee_names) for j in range(8))
+    schedule = (tuple(phase_from_dict(p, go2.ee_names, fixed=True) for p in scenario.leading_phases) + free
+                + tuple(phase_from_dict(p, go2.ee_names, fixed=True) for p in scenario.trailing_phases))
+    initial = np.array([m.translation for m in go2.frame_placements(go2.reference_q)])
+    assignment, targets = trajopt.assign_surfaces(go2, env, schedule, initial,
+                                                  np.asarray(scenario.goal.base_displacement, float))
+    names = [s.name for s in env.surfaces]
+    step = env.surfaces[names.index("step")]
+    up = np.array([0.0, 0.0, 1.0])
+    for j, i in zip(*np.nonzero(assignment >= 0)):
+        on_step = names[assignment[j, i]] == "step"
+        # the step's front face is at x = 0.3: targets beyond it are on its top, none under it
+        assert on_step == (targets[j, i, 0] >= 0.3 - 1e-9), (j, go2.ee_names[i], targets[j, i])
+        assert step.signed_distance(targets[j, i] + 0.01 * up) >= 0.0
+        assert targets[j, i, 2] == pytest.approx(0.1 if on_step else 0.0)
+    assert [names[s] for s in assignment[-1]] == ["step"] * 4

@@ -1,8 +1,9 @@
 # Unitree Go2 trots up the 10 cm step (config/environments/step.yaml): 0.6 m forward and 0.1 m up,
 # all four feet on the platform at the end. Free phases choose among the trot's diagonal pairs
-# (lf+rh 9, rf+lh 6) and full support (15), as go2_flat. (Every code but 15 left 604 violations after
-# 22 candidates, walking codes 6, 7, 9, 11, 13, 14, 15 left 541 after 25: sequences in which a foot
-# never lifts cannot carry it to the platform.)
+# (lf+rh 9, rf+lh 6) and full support (15), as go2_flat: 10/10 seeds feasible in the first CEM iteration
+# with 240 s (docs/results/robots.md). (Every code but 15 left 604 violations after 22 candidates, walking
+# codes 6, 7, 9, 11, 13, 14, 15 left 541 after 25 -- measured before surface choice could climb, when
+# every candidate's feet ended on the ground under the platform.)
 robot: go2
 environment: step
 goal:

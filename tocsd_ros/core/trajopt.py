@@ -7,9 +7,11 @@ shape: the candidate only changes parameters (interval steps, contact-slot geome
 
 Surface choice (stated, not searched): a phase may pin the surface per end-effector (fixed phases of
 a scenario); otherwise an end-effector that stays in contact keeps its surface, and a new contact goes
-to the allowed surface nearest to the end-effector's *reference point* at the phase start. The
-reference point starts at the end-effector's initial position, follows the base's reference motion
-(straight line from start to goal), and is re-anchored onto each assigned surface.
+to the allowed surface nearest to the end-effector's *reference point* at the phase start whose closest
+point to it can be reached from above (``nearest_reachable``); a stance that lasts to the end takes the
+surface nearest to where the final posture puts the end-effector. The reference point starts at the
+end-effector's initial position, follows the base's reference motion (straight line from start to
+goal), and is re-anchored onto each assigned surface.
 
 Node counts follow the durations within a fixed total: a scenario's interval budget is
 ``round(duration / fixed_phase_dt)`` per fixed phase plus ``nodes_per_free_phase`` per searched phase
@@ -299,6 +301,7 @@ def assign_surfaces(robot: RobotModel, environment: Environment, schedule: Conta
         return displacement * min(time_s / total, 1.0)
 
     anchors = [(0.0, ee_initial[i].copy()) for i in range(len(names))]
+    final_stance = [_final_stance_start(schedule, name) for name in names]
     assignment = -np.ones((len(schedule), len(names)), dtype=int)
     targets = np.full((len(schedule), len(names), 3), np.nan)
     t = 0.0
@@ -308,6 +311,10 @@ def assign_surfaces(robot: RobotModel, environment: Environment, schedule: Conta
                 continue
             t_anchor, anchor = anchors[i]
             point = anchor + base_ref(t) - base_ref(t_anchor)
+            # a stance that lasts to the end is where the motion ends: its surface is the one there (the
+            # guess still aims at the reference point, projected onto it: moving the target there as
+            # well made make plan's handrail candidate infeasible)
+            choice_point = ee_initial[i] + displacement if 0 < j == final_stance[i] else point
             allowed = environment.allowed_for(name)
             if name in phase.surfaces:
                 s = [k for k, srf in enumerate(environment.surfaces) if srf.name == phase.surfaces[name]]
@@ -325,13 +332,46 @@ def assign_surfaces(robot: RobotModel, environment: Environment, schedule: Conta
                 if not allowed:
                     raise PlanningError(ErrorCode.INVALID_REQUEST,
                                         f"{name} is in contact in phase {j} but no surface allows it")
-                chosen = min(allowed, key=lambda k: environment.surfaces[k].distance(point))
+                chosen = nearest_reachable(environment, allowed, choice_point)
             assignment[j, i] = chosen
             if j == 0 or assignment[j - 1, i] != chosen:
                 anchors[i] = (t, environment.surfaces[chosen].project(point))
             targets[j, i] = anchors[i][1]
         t += phase.duration
     return assignment, targets
+
+
+def _final_stance_start(schedule: ContactSchedule, name: str) -> int | None:
+    """The first phase of the stance of ``name`` that lasts to the end of the schedule (None: it ends free)."""
+    start = None
+    for j in range(len(schedule) - 1, -1, -1):
+        if name not in schedule[j].contacts:
+            break
+        start = j
+    return start
+
+
+APPROACH_PROBE = 0.01  # m: a contact is approached along its surface's normal; this far above it must be free
+
+
+def nearest_reachable(environment: Environment, allowed: list[int], point: np.ndarray) -> int:
+    """The allowed surface nearest to ``point`` whose closest point to it can be reached: the point
+    ``APPROACH_PROBE`` above it (along the surface's normal) is not inside another solid.
+
+    Without the second condition a foot reaching a step's top from below (its reference point rises
+    with the base, which takes the whole motion to climb) takes the ground under the step (where the
+    step's bottom face lies on the ground), and every later stance of that foot starts from there
+    (measured: go2_step ended every candidate with all four feet on the ground, against a goal on the
+    step). The nearest allowed surface when none qualifies: the candidate's rows then say what is wrong."""
+    ranked = sorted(allowed, key=lambda k: environment.surfaces[k].distance(point))
+
+    def reachable(k: int) -> bool:
+        surface = environment.surfaces[k]
+        probe = surface.project(point) + APPROACH_PROBE * surface.normal
+        return all(float(other.signed_distance(probe)) >= 0.0 for m, other in enumerate(environment.surfaces)
+                   if m != k and other.is_solid)
+
+    return next((k for k in ranked if reachable(k)), ranked[0])
 
 
 def initial_configuration(robot: RobotModel, environment: Environment, assignment: np.ndarray) -> np.ndarray:
