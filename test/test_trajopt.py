@@ -13,6 +13,7 @@ import pytest
 from tocsd_ros.core import trajopt
 from tocsd_ros.core.environment import make_environment
 from tocsd_ros.core.params import TaskGoal, TrajOptSettings, load_scenario
+from tocsd_ros.core.planner import fixed_phases
 from tocsd_ros.core.result import PhysicsCheck, TrajOptResult
 from tocsd_ros.core.robot import RobotModel, load_robot
 from tocsd_ros.core.schedule import make_phase, phase_from_dict
@@ -236,8 +237,8 @@ def test_handrail_walk_holds_between_the_nodes(robot: RobotModel) -> None:
     env = make_environment(scenario.environment)
     LF, RF, LH, RH = robot.ee_names
     free = tuple(make_phase([RF, LH] if j % 2 == 0 else [LF, RH], 0.5, robot.ee_names) for j in range(10))
-    schedule = (tuple(phase_from_dict(p, robot.ee_names, fixed=True) for p in scenario.leading_phases) + free
-                + tuple(phase_from_dict(p, robot.ee_names, fixed=True) for p in scenario.trailing_phases))
+    leading, trailing = fixed_phases(scenario, robot.ee_names)
+    schedule = leading + free + trailing
     res = trajopt.solve_schedule(env, scenario.goal, schedule, scenario.trajopt, max_iterations=150)
     assert res.violations == 0, res.violated_groups
     tr = res.trajectory
@@ -263,14 +264,14 @@ def test_a_candidate_without_progress_is_judged_at_its_check(robot: RobotModel) 
     LF, RF, LH, RH = robot.ee_names
     contacts = [[RF], [LF], [LH], [LH, RH], [LF, RF, LH], [], [RF], [RH], [], [LH]]
     durations = [0.394, 0.705, 0.409, 0.205, 0.239, 0.377, 0.705, 0.202, 0.489, 0.29]
-    schedule = (tuple(phase_from_dict(p, robot.ee_names, fixed=True) for p in scenario.leading_phases)
-                + tuple(make_phase(c, d, robot.ee_names) for c, d in zip(contacts, durations))
-                + tuple(phase_from_dict(p, robot.ee_names, fixed=True) for p in scenario.trailing_phases))
+    leading, trailing = fixed_phases(scenario, robot.ee_names)
+    schedule = leading + tuple(make_phase(c, d, robot.ee_names) for c, d in zip(contacts, durations)) + trailing
     judged = trajopt.solve_schedule(env, scenario.goal, schedule, scenario.trajopt)
     assert judged.stats.status == "Stopped_Without_Progress"
     assert judged.stats.iterations == scenario.trajopt.progress_check_iteration
     guess = trajopt.solve_schedule(env, scenario.goal, schedule, scenario.trajopt, max_iterations=0)
     assert judged.violations == guess.violations > scenario.trajopt.near_miss_violations
+
 
 def test_physics_check_detects_wrong_forces(walk_tangent: TrajOptResult, robot: RobotModel, flat) -> None:
     tr = walk_tangent.trajectory
@@ -339,9 +340,8 @@ def assign(robot: RobotModel, scenario_name: str, free: list[list[str]], duratio
     scenario = load_scenario(scenario_name)
     env = make_environment(scenario.environment)
     ee = robot.ee_names
-    schedule = (tuple(phase_from_dict(p, ee, fixed=True) for p in scenario.leading_phases)
-                + tuple(make_phase(c, duration, ee) for c in free)
-                + tuple(phase_from_dict(p, ee, fixed=True) for p in scenario.trailing_phases))
+    leading, trailing = fixed_phases(scenario, ee)
+    schedule = leading + tuple(make_phase(c, duration, ee) for c in free) + trailing
     ee_initial = np.array([m.translation for m in robot.frame_placements(robot.reference_q)])
     assignment, _ = trajopt.assign_surfaces(robot, env, schedule, ee_initial,
                                          np.asarray(scenario.goal.base_displacement, float))
@@ -381,8 +381,8 @@ def test_assign_surfaces_climbs_onto_a_step_and_ends_where_the_goal_is() -> None
     env = make_environment(scenario.environment, (), go2.ee_names, go2.surface_kinds)
     LF, RF, LH, RH = go2.ee_names
     free = tuple(make_phase([LF, RH] if j % 2 == 0 else [RF, LH], 0.25, go2.ee_names) for j in range(8))
-    schedule = (tuple(phase_from_dict(p, go2.ee_names, fixed=True) for p in scenario.leading_phases) + free
-                + tuple(phase_from_dict(p, go2.ee_names, fixed=True) for p in scenario.trailing_phases))
+    leading, trailing = fixed_phases(scenario, go2.ee_names)
+    schedule = leading + free + trailing
     initial = np.array([m.translation for m in go2.frame_placements(go2.reference_q)])
     assignment, targets = trajopt.assign_surfaces(go2, env, schedule, initial,
                                                   np.asarray(scenario.goal.base_displacement, float))
