@@ -311,10 +311,6 @@ def assign_surfaces(robot: RobotModel, environment: Environment, schedule: Conta
                 continue
             t_anchor, anchor = anchors[i]
             point = anchor + base_ref(t) - base_ref(t_anchor)
-            # a stance that lasts to the end is where the motion ends: its surface is the one there (the
-            # guess still aims at the reference point, projected onto it: moving the target there as
-            # well made make plan's handrail candidate infeasible)
-            choice_point = ee_initial[i] + displacement if 0 < j == final_stance[i] else point
             allowed = environment.allowed_for(name)
             if name in phase.surfaces:
                 s = [k for k, srf in enumerate(environment.surfaces) if srf.name == phase.surfaces[name]]
@@ -332,6 +328,10 @@ def assign_surfaces(robot: RobotModel, environment: Environment, schedule: Conta
                 if not allowed:
                     raise PlanningError(ErrorCode.INVALID_REQUEST,
                                         f"{name} is in contact in phase {j} but no surface allows it")
+                # a stance that lasts to the end is where the motion ends: its surface is the one there (the
+                # guess still aims at the reference point, projected onto it: moving the target there as
+                # well made make plan's handrail candidate infeasible)
+                choice_point = ee_initial[i] + displacement if 0 < j == final_stance[i] else point
                 chosen = nearest_reachable(environment, allowed, choice_point)
             assignment[j, i] = chosen
             if j == 0 or assignment[j - 1, i] != chosen:
