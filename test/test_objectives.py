@@ -89,6 +89,25 @@ def test_min_time_runs_every_iteration_and_keeps_the_shortest_feasible_plan(monk
     assert "min_time" in result.message
 
 
+def test_min_time_retimes_the_kept_plan_after_the_first_feasible_one(monkeypatch) -> None:
+    result, _ = plan(monkeypatch, "min_time")
+    lower, upper = np.exp([-1.6, -0.35])  # the flat scenario's duration bounds
+    retimed = [c for c in result.candidates if c.origin == "retimed"]
+    # feasible in iteration 1: each later population has the kept plan retimed in place of one sample
+    assert [c.iteration for c in retimed] == [2, 3, 4] and all(c.index == 0 for c in retimed)
+    assert len(result.candidates) == 24
+    iteration_1 = [c for c in result.candidates if c.iteration == 1 and c.violations == 0]
+    kept = max(iteration_1, key=lambda c: (c.fitness, -c.index))
+    free = [p["duration"] for p in kept.schedule[1:-1]]
+    first = [p["duration"] for p in retimed[0].schedule[1:-1]]
+    assert first == pytest.approx(np.clip(np.array(free) * planner_module.RETIME_FIRST_FACTOR, lower, upper))
+    assert [p["end_effectors"] for p in retimed[0].schedule] == [p["end_effectors"] for p in kept.schedule]
+    # the stand-in rejects free phases under 0.3 s: a retimed plan is kept only while all stay above
+    for c in retimed:
+        assert (c.violations == 0) == all(p["duration"] >= 0.3 for p in c.schedule[1:-1])
+    assert result.objective_value <= duration(kept)
+
+
 def test_min_time_returns_a_feasible_plan_over_shorter_infeasible_ones(monkeypatch) -> None:
     # A small penalty makes short infeasible candidates outrank long feasible ones in the fitness.
     result, _ = plan(monkeypatch, "min_time", penalty=-0.01)

@@ -56,11 +56,14 @@ CT_JOINT_VELOCITY_RATIO = 1.05
 
 
 def assert_physical(check: PhysicsCheck, robot: RobotModel, integration_tolerance: float = 1e-6,
-                    wrench_tolerance_n: float = 1e-3) -> None:
+                    feasible_iterate: bool = False) -> None:
+    """``feasible_iterate``: the solve stopped at its first feasible iterate, whose rows hold within the
+    violation tolerance (scaled: body weights, effort limits), not to convergence."""
     weight = robot.mass * robot.gravity
-    assert check.max_base_wrench_residual < wrench_tolerance_n, check
-    assert check.worst_effort_ratio <= 1 + 1e-6, check
-    assert check.worst_friction_violation <= 1e-6 * weight, check
+    row_tolerance = TANGENT.violation_tolerance if feasible_iterate else 1e-6
+    assert check.max_base_wrench_residual < (row_tolerance * weight if feasible_iterate else 1e-3), check
+    assert check.worst_effort_ratio <= 1 + row_tolerance, check
+    assert check.worst_friction_violation <= row_tolerance * weight, check
     assert check.max_contact_drift < 1e-5, check
     assert check.max_penetration < 1e-5, check
     assert check.max_integration_residual < integration_tolerance, check
@@ -249,9 +252,8 @@ def test_handrail_walk_holds_between_the_nodes(robot: RobotModel) -> None:
     # with equal force shares in the initial guess); joint speeds may pass their limits a little between
     # the nodes (bounded at nodes and midpoints only). The solve stops at its first feasible iterate: the
     # node rows hold to the TO's own tolerance (of m g; 9.3e-3 N allowed), not to a converged solve's 1e-3 N.
-    weight = robot.mass * robot.gravity
-    assert_physical(physics_check(robot, env, tr), robot,
-                    wrench_tolerance_n=scenario.trajopt.violation_tolerance * weight)
+    assert scenario.trajopt.violation_tolerance == TANGENT.violation_tolerance
+    assert_physical(physics_check(robot, env, tr), robot, feasible_iterate=True)
 
 
 def test_a_candidate_without_progress_is_judged_at_its_check(robot: RobotModel) -> None:
@@ -318,6 +320,42 @@ def test_warm_start_converges_faster(walk_other: TrajOptResult, robot: RobotMode
     assert warm.stats.iterations < walk_other.stats.iterations
 
 
+def test_a_retimed_solution_is_the_same_path_at_the_new_pace(walk_tangent: TrajOptResult, robot: RobotModel,
+                                                             flat) -> None:
+    solved = walk_tangent.trajectory.schedule
+    layout = trajopt.get_problem(robot, trajopt.shape_for(robot, flat, solved, TANGENT), TANGENT).layout
+    x = walk_tangent.warm_start["x"]
+    assert trajopt.retimed_variables(layout, x, solved, solved, TANGENT) == pytest.approx(x)
+    # every phase 20 % shorter: the same nodes (the intervals follow relative durations), faster
+    faster = tuple(dataclasses.replace(p, duration=0.8 * p.duration) for p in solved)
+    y = trajopt.retimed_variables(layout, x, solved, faster, TANGENT)
+    for block in (layout.base, layout.joints, layout.force):
+        assert y[block] == pytest.approx(x[block])
+    assert y[layout.velocity] == pytest.approx(x[layout.velocity] / 0.8)
+    assert y[layout.acceleration] == pytest.approx(x[layout.acceleration] / 0.8 ** 2)
+    # one phase shorter: the nodes are handed out anew, phase boundaries keep their configurations
+    other = tuple(dataclasses.replace(p, duration=0.25) if j == 1 else p for j, p in enumerate(solved))
+    z = trajopt.retimed_variables(layout, x, solved, other, TANGENT)
+    ends = [np.cumsum(trajopt.intervals_for(s, TANGENT)) for s in (solved, other)]
+    assert z[layout.joints[ends[1]]] == pytest.approx(x[layout.joints[ends[0]]])
+    with pytest.raises(ValueError):
+        trajopt.retimed_variables(layout, x, solved, feet_schedule(robot, (0.3,) * 5, "right_foot"), TANGENT)
+
+
+def test_a_retimed_warm_start_solves_the_faster_walk(walk_tangent: TrajOptResult, robot: RobotModel, flat) -> None:
+    # min_time's retimed candidate: the free phases 15 % shorter, started from the solved walk
+    solved = walk_tangent.trajectory.schedule
+    faster = tuple(dataclasses.replace(p, duration=0.85 * p.duration) for p in solved)
+    goal = TaskGoal(WALK, True)
+    warm = trajopt.solve_schedule(flat, goal, faster, TANGENT, max_iterations=ITERATIONS,
+                                  warm_start={"x": walk_tangent.warm_start["x"], "retimed_from": solved})
+    cold = trajopt.solve_schedule(flat, goal, faster, TANGENT, max_iterations=ITERATIONS)
+    assert warm.violations == 0 and cold.violations == 0, (warm.violated_groups, cold.violated_groups)
+    assert warm.trajectory.duration == pytest.approx(0.85 * 1.9)
+    assert warm.stats.iterations < cold.stats.iterations
+    assert_physical(physics_check(robot, flat, warm.trajectory), robot, feasible_iterate=True)
+
+
 def test_near_miss_is_optimised_on_until_feasible(robot: RobotModel, flat) -> None:
     # measured: the flat walk ends its first 16 Ipopt iterations 11 rows short; optimised on, it is
     # feasible 6 iterations later (continuation stops at its first feasible iterate)
@@ -330,8 +368,7 @@ def test_near_miss_is_optimised_on_until_feasible(robot: RobotModel, flat) -> No
     assert more.violations == 0, more.violated_groups
     assert budget < more.stats.iterations <= budget + TANGENT.continuation_iterations
     assert more.stats.status == "Stopped_At_Feasible_Iterate"
-    assert_physical(physics_check(robot, flat, more.trajectory), robot,
-                    wrench_tolerance_n=TANGENT.violation_tolerance * robot.mass * robot.gravity)
+    assert_physical(physics_check(robot, flat, more.trajectory), robot, feasible_iterate=True)
 
 
 # --- surface assignment ---------------------------------------------------------------------------

@@ -4,7 +4,8 @@
 
 - ``feasibility`` (paper Alg. 2): fitness = penalty x v; the search stops at the first feasible plan.
 - ``min_time`` (the authors' ``--min_time``): fitness = penalty x v - T, T the plan's total duration in
-  seconds, for every candidate; the search runs all its iterations (or to the time limit).
+  seconds, for every candidate; the search runs all its iterations (or to the time limit). Once a plan
+  is feasible, one member of each later population is that plan retimed (see ``planner``).
 - ``min_effort``: E = integral of sum_j tau_j^2 over the plan (joint torques in N m, so E in N^2 m^2 s).
   Infeasible: fitness = penalty x v (the violations alone guide the search, as in the paper); feasible:
   fitness = |penalty| x (-E / (E + effort_reference)), which lies in (penalty, 0]. So a feasible plan
@@ -61,6 +62,12 @@ class Objective:
         """Whether re-solving the kept plan on its own schedule can raise its fitness: not for feasibility
         (already 0 violations) nor min_time (the schedule fixes the duration)."""
         return self.name == "min_effort"
+
+    @property
+    def retimes_kept_plan(self) -> bool:
+        """Whether the search also tries the kept plan's schedule with shorter free phases (min_time: the
+        duration is the objective, and a feasible plan's own solution is the best guess for a faster one)."""
+        return self.name == "min_time"
 
     @property
     def unit(self) -> str:

@@ -5,12 +5,15 @@ around the free ones), evaluate them with the TO under a fixed iteration budget 
 score them by the search objective (``core/objectives.py``; a failed evaluation scores the worst
 fitness seen minus a penalty) and tell CEM-MD. Objective ``feasibility`` stops at the first feasible
 member; ``min_time`` / ``min_effort`` run all iterations (or to the time limit) and keep the best
-feasible plan so far (an anytime planner: every progress report carries its objective value). The
-kept plan is then re-solved, warm-started from its own solution with a larger budget (kept only if
+feasible plan so far (an anytime planner: every progress report carries its objective value); under
+``min_time`` one member of every population after the first feasible plan is that plan retimed (its
+schedule with shorter free phases, warm-started from its solution: CEM-MD alone rarely samples a
+shorter feasible sequence within its budget). The kept plan is then re-solved, warm-started from its own solution with a larger budget (kept only if
 it ranks at least as well), and re-checked with Pinocchio.
 """
 from __future__ import annotations
 
+import math
 import os
 import time
 import uuid
@@ -34,6 +37,10 @@ from .verify import physics_check
 from .workers import CandidateExecutor, EvalFailure, add_interrupt_hook, make_executor
 
 START_TOLERANCE = 0.01  # m: how far below a thin surface a body may start (rounding of the reference posture)
+# Retiming the kept plan (min_time): its free phases first 15 % shorter; after a try that does not become
+# the kept plan, the square root of the factor; no try that would shorten them by less than 3 %.
+RETIME_FIRST_FACTOR = 0.85
+RETIME_LAST_FACTOR = 0.97
 
 
 @dataclass(frozen=True)
@@ -83,6 +90,7 @@ class CandidateRecord:
     solver_iterations: int | None
     solve_time_s: float | None
     violated_groups: dict[str, int]
+    origin: str = "sampled"  # or "retimed": the kept plan's schedule with shorter free phases (min_time)
 
 
 @dataclass
@@ -245,6 +253,9 @@ class _PlanRun:
         self.best: TrajOptResult | None = None
         self.best_fitness = -np.inf
         self.best_key = (0, 0)  # (iteration, index) of the best candidate
+        self.members: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}  # (codes, log-durations)
+        self.retime_factor = RETIME_FIRST_FACTOR
+        self.retimed_plan: tuple[int, int] | None = None  # the kept plan the factor applies to
         self.objective_history: list[tuple[float, int, float]] = []
         self.worst_fitness: float | None = None
         self.best_per_iteration: list[int] = []
@@ -289,7 +300,7 @@ class _PlanRun:
                                 stop_when_feasible=not polish,
                                 time_limit_s=t.polish_time_limit_s if polish else t.candidate_time_limit_s)
 
-    def _record(self, index: int, schedule: ContactSchedule, outcome: object) -> CandidateRecord:
+    def _record(self, index: int, schedule: ContactSchedule, outcome: object, origin: str) -> CandidateRecord:
         if isinstance(outcome, TrajOptResult):
             fitness = self.objective.fitness(outcome.violations, outcome.trajectory)
             self.worst_fitness = fitness if self.worst_fitness is None else min(self.worst_fitness, fitness)
@@ -298,11 +309,11 @@ class _PlanRun:
                 self._keep(outcome, fitness, key, evaluations=len(self.candidates) + 1)
             record = CandidateRecord(self.iteration, index, schedule_to_dicts(schedule), fitness, outcome.violations,
                                      None, outcome.stats.status, outcome.stats.iterations, outcome.stats.solve_time_s,
-                                     outcome.violated_groups)
+                                     outcome.violated_groups, origin)
         else:
             reason = outcome.reason if isinstance(outcome, EvalFailure) else f"error: unexpected {outcome!r}"
             record = CandidateRecord(self.iteration, index, schedule_to_dicts(schedule), float("nan"), None, reason,
-                                     None, None, None, {})
+                                     None, None, None, {}, origin)
         self.candidates.append(record)
         return record
 
@@ -325,16 +336,21 @@ class _PlanRun:
         base = self.worst_fitness if self.worst_fitness is not None else self.search.violation_penalty * 1e6
         return base - self.search.failure_penalty
 
-    def _evaluate(self, schedules: list[ContactSchedule]) -> list[CandidateRecord]:
+    def _evaluate(self, schedules: list[ContactSchedule], warm_starts: dict[int, dict] | None = None
+                  ) -> list[CandidateRecord]:
+        """Score the schedules; ``warm_starts[i]`` starts schedule i from a known solution (a retimed plan)."""
         records: dict[int, CandidateRecord] = {}
+        warm_starts = warm_starts or {}
 
         def on_result(index: int, outcome: object) -> None:
             if isinstance(outcome, EvalFailure) and outcome.reason == "cancelled":
                 return  # not evaluated: it must not count as a scored candidate
-            records[index] = self._record(index, schedules[index], outcome)
+            origin = "retimed" if index in warm_starts else "sampled"
+            records[index] = self._record(index, schedules[index], outcome, origin)
             self._report(records[index])
 
-        self.executor.evaluate(evaluate_candidate, [self._payload(s) for s in schedules], on_result=on_result,
+        payloads = [self._payload(s, warm_start=warm_starts.get(i)) for i, s in enumerate(schedules)]
+        self.executor.evaluate(evaluate_candidate, payloads, on_result=on_result,
                                should_stop=lambda: self._stop_requested() or self._done(),
                                # candidates still running once the objective is met would only delay the plan
                                should_interrupt=lambda: self._stop_requested() or self._done())
@@ -364,9 +380,19 @@ class _PlanRun:
                     break
                 self.iteration = iteration
                 population = cem.ask()
+                retimed = self._retimed_member(s) if self.objective.retimes_kept_plan else None
+                warm_starts = {}
+                if retimed is not None:  # in place of a sample: the population keeps its size
+                    population.discrete[0], population.continuous[0] = retimed
+                    warm_starts[0] = {"x": self.best.warm_start.get("x"),
+                                      "retimed_from": self.best.trajectory.schedule}
                 schedules = [decode_member(population.discrete[m], population.continuous[m], ee, self.leading,
                                            self.trailing) for m in range(len(population))]
-                records = self._evaluate(schedules)
+                for m in range(len(population)):
+                    self.members[(iteration, m)] = (population.discrete[m].copy(), population.continuous[m].copy())
+                records = self._evaluate(schedules, warm_starts)
+                if retimed is not None and records[0] is not None and self.best_key != (iteration, 0):
+                    self.retime_factor = math.sqrt(self.retime_factor)  # too fast: try a smaller step
                 self.best_per_iteration.append(self.best.violations if self.best else -1)
                 if self._done():
                     break
@@ -377,6 +403,20 @@ class _PlanRun:
                 self._report()
         polish = self._polish()
         return self._result(polish)
+
+    def _retimed_member(self, s: SearchSettings) -> tuple[np.ndarray, np.ndarray] | None:
+        """The kept feasible plan's member with its free phases shortened by the current factor (within the
+        search's duration bounds), or None: nothing feasible yet, the factor has run out, or the phases are
+        already as short as the bounds allow."""
+        if not self.feasible_found or self.best_key not in self.members:
+            return None
+        if self.best_key != self.retimed_plan:  # a new kept plan: start again with the first factor
+            self.retimed_plan, self.retime_factor = self.best_key, RETIME_FIRST_FACTOR
+        if self.retime_factor > RETIME_LAST_FACTOR:
+            return None
+        codes, logs = self.members[self.best_key]
+        shorter = np.clip(logs + math.log(self.retime_factor), s.log_duration_bounds[0], s.log_duration_bounds[1])
+        return (codes.copy(), shorter) if np.any(shorter < logs) else None
 
     def _polish(self) -> dict | None:
         """Re-solve the kept plan from its own solution with a larger budget; keep the result only if it

@@ -443,11 +443,21 @@ class CandidateNodes:
         return pin.Quaternion(self.q0[3:7]).toRotationMatrix()
 
 
+def _node_grid(schedule: ContactSchedule, counts: tuple[int, ...]
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Interval steps, node times, the phase each node starts (the last node: the last phase) and each
+    phase's start time."""
+    interval_phase = np.repeat(np.arange(len(schedule)), counts)
+    durations = np.array([p.duration for p in schedule])
+    dt = (durations / np.array(counts))[interval_phase]
+    return (dt, np.concatenate([[0.0], np.cumsum(dt)]), np.append(interval_phase, len(schedule) - 1),
+            np.concatenate([[0.0], np.cumsum(durations)[:-1]]))
+
+
 def candidate_nodes(robot: RobotModel, environment: Environment, goal: TaskGoal, schedule: ContactSchedule,
                     counts: tuple[int, ...]) -> CandidateNodes:
-    interval_phase = np.repeat(np.arange(len(schedule)), counts)
-    dt = (np.array([p.duration for p in schedule]) / np.array(counts))[interval_phase]
-    times = np.concatenate([[0.0], np.cumsum(dt)])
+    dt, times, node_phase, _ = _node_grid(schedule, counts)
+    interval_phase = node_phase[:-1]
     displacement = np.asarray(goal.base_displacement, float)
     ee_initial = np.array([m.translation for m in robot.frame_placements(robot.reference_q)])
     assignment, targets = assign_surfaces(robot, environment, schedule, ee_initial, displacement)
@@ -618,6 +628,8 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
     lbg, ubg = constraint_bounds(robot, environment, goal, layout, nodes, settings.midpoint_wrench_band)
     args = {"p": parameters(environment, settings, layout, shape, nodes), "lbx": lbx, "ubx": ubx,
             "lbg": lbg, "ubg": ubg}
+    if warm_start is not None and warm_start.get("retimed_from") is not None and warm_start.get("x") is not None:
+        warm_start = {"x": retimed_variables(layout, warm_start["x"], warm_start["retimed_from"], schedule, settings)}
     if warm_start is not None and warm_start.get("x") is not None and len(warm_start["x"]) == layout.n_x:
         args["x0"] = np.clip(warm_start["x"], lbx, ubx)
         if warm_start.get("lam_x") is not None and warm_start.get("lam_g") is not None:
@@ -631,6 +643,34 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
         configurations = kinematic_guess(robot, nodes.q0, base_line, node_targets(environment, nodes), q_final)
         args["x0"] = np.clip(initial_guess(environment, layout, base_par, robot, configurations, nodes), lbx, ubx)
     return {"args": args, "nodes": nodes}
+
+
+def retimed_variables(layout: Layout, x: np.ndarray, solved: ContactSchedule, schedule: ContactSchedule,
+                      settings: TrajOptSettings) -> np.ndarray:
+    """The solution ``x`` of ``solved`` carried onto ``schedule`` (the same phases with other durations), as
+    an initial guess: the same path run at each phase's new pace. A node sits at the same fraction of its
+    phase as the solved instant it copies; configurations and forces are interpolated there, velocities
+    scale with old/new phase duration and accelerations with its square. Only the node counts of one
+    problem shape are needed, so the phases may get their intervals differently."""
+    if [p.contacts for p in solved] != [p.contacts for p in schedule] or len(x) != layout.n_x:
+        raise ValueError("a solution is retimed onto the same phases of the same problem shape only")
+    _, old_times, _, old_start = _node_grid(solved, intervals_for(solved, settings))
+    _, new_times, new_phase, new_start = _node_grid(schedule, intervals_for(schedule, settings))
+    pace = np.array([a.duration / b.duration for a, b in zip(solved, schedule)])[new_phase]
+    at = np.clip(old_start[new_phase] + (new_times - new_start[new_phase]) * pace, 0.0, old_times[-1])
+    after = np.clip(np.searchsorted(old_times, at, side="right"), 1, len(old_times) - 1)
+    w = ((at - old_times[after - 1]) / (old_times[after] - old_times[after - 1]))[:, None]
+
+    def interpolated(block: np.ndarray) -> np.ndarray:
+        rows = x[block.reshape(len(old_times), -1)]
+        return (1.0 - w) * rows[after - 1] + w * rows[after]
+
+    out = x.copy()
+    for block in (layout.base, layout.joints, layout.force):
+        out[block.reshape(len(new_times), -1)] = interpolated(block)
+    out[layout.velocity] = interpolated(layout.velocity) * pace[:, None]
+    out[layout.acceleration] = interpolated(layout.acceleration) * pace[:, None] ** 2
+    return out
 
 
 def node_targets(environment: Environment, nodes: CandidateNodes) -> np.ndarray:
