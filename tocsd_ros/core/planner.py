@@ -8,8 +8,9 @@ member; ``min_time`` / ``min_effort`` run all iterations (or to the time limit) 
 feasible plan so far (an anytime planner: every progress report carries its objective value); under
 ``min_time`` one member of every population after the first feasible plan is that plan retimed (its
 schedule with shorter free phases, warm-started from its solution: CEM-MD alone rarely samples a
-shorter feasible sequence within its budget). The kept plan is then re-solved, warm-started from its own solution with a larger budget (kept only if
-it ranks at least as well), and re-checked with Pinocchio.
+shorter feasible sequence within its budget). The kept plan is then re-solved, warm-started from its
+own solution with a larger budget (kept only if it ranks at least as well), and re-checked with
+Pinocchio.
 """
 from __future__ import annotations
 
