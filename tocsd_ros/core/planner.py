@@ -31,7 +31,8 @@ from .params import Scenario, SearchSettings, TaskGoal, TrajOptSettings, load_sc
 from .result import PhysicsCheck, TrajOptResult, Trajectory
 from .robot import RobotModel, load_robot
 from .sizing import sized_for_task
-from .schedule import ContactSchedule, Phase, contact_codes, decode_member, phase_from_dict, schedule_to_dicts
+from .schedule import (ContactSchedule, Phase, contact_codes, decode_member, encode_phases, phase_from_dict,
+                       schedule_to_dicts)
 from .trajopt import (assign_surfaces, clearance_active, ensure_compiled, initial_configuration,
                       interrupt_running_solves, solve_schedule)
 from .verify import physics_check
@@ -254,7 +255,6 @@ class _PlanRun:
         self.best: TrajOptResult | None = None
         self.best_fitness = -np.inf
         self.best_key = (0, 0)  # (iteration, index) of the best candidate
-        self.members: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}  # (codes, log-durations)
         self.retime_factor = RETIME_FIRST_FACTOR
         self.retimed_plan: tuple[int, int] | None = None  # the kept plan the factor applies to
         self.objective_history: list[tuple[float, int, float]] = []
@@ -389,8 +389,6 @@ class _PlanRun:
                                       "retimed_from": self.best.trajectory.schedule}
                 schedules = [decode_member(population.discrete[m], population.continuous[m], ee, self.leading,
                                            self.trailing) for m in range(len(population))]
-                for m in range(len(population)):
-                    self.members[(iteration, m)] = (population.discrete[m].copy(), population.continuous[m].copy())
                 records = self._evaluate(schedules, warm_starts)
                 if retimed is not None and records[0] is not None and self.best_key != (iteration, 0):
                     self.retime_factor = math.sqrt(self.retime_factor)  # too fast: try a smaller step
@@ -409,15 +407,16 @@ class _PlanRun:
         """The kept feasible plan's member with its free phases shortened by the current factor (within the
         search's duration bounds), or None: nothing feasible yet, the factor has run out, or the phases are
         already as short as the bounds allow."""
-        if not self.feasible_found or self.best_key not in self.members:
+        if not self.feasible_found:
             return None
         if self.best_key != self.retimed_plan:  # a new kept plan: start again with the first factor
             self.retimed_plan, self.retime_factor = self.best_key, RETIME_FIRST_FACTOR
         if self.retime_factor > RETIME_LAST_FACTOR:
             return None
-        codes, logs = self.members[self.best_key]
+        schedule = self.best.trajectory.schedule
+        codes, logs = encode_phases(schedule[len(self.leading):len(schedule) - len(self.trailing)], self.robot.ee_names)
         shorter = np.clip(logs + math.log(self.retime_factor), s.log_duration_bounds[0], s.log_duration_bounds[1])
-        return (codes.copy(), shorter) if np.any(shorter < logs) else None
+        return (codes, shorter) if np.any(shorter < logs) else None
 
     def _polish(self) -> dict | None:
         """Re-solve the kept plan from its own solution with a larger budget; keep the result only if it
