@@ -633,6 +633,33 @@ def test_plan_client_from_a_plain_script(node_process, first_plan):
     assert summary["recording_path"].endswith(f"_{summary['plan_id']}.mcap") and summary["points"] > 0
 
 
+def test_plan_client_follows_a_goal_whose_responses_are_lost(node_process, first_plan):
+    """The middleware may drop the goal response of a client the node has not fully discovered yet (rmw:
+    "failed to send response (timeout)") while the goal is accepted and planned: the client follows the goal
+    from the status topic without sending it again, and asks again for a result that does not come."""
+    from tocsd_ros.client import PlanClient
+
+    with PlanClient(domain_id=ROS_DOMAIN_ID, wait_s=60, client_name="tocsd_lossy_client") as client:
+        dropped: list[str] = []
+        take = client._action.take_data
+
+        def lossy_take():  # loses every goal response and the first result response
+            data = take()
+            for kind in ("goal", "result"):
+                if kind in data and (kind == "goal" or kind not in dropped):
+                    dropped.append(kind)
+                    del data[kind]
+            return data
+
+        client._action.take_data = lossy_take
+        handle = client.send(_request(seed=4))
+        outcome = handle.result(PLAN_TIMEOUT_S)
+    assert dropped == ["goal", "result"], dropped
+    assert outcome.status == "succeeded" and outcome.code.name in ("SUCCESS", "NO_FEASIBLE_PLAN"), outcome.summary()
+    assert handle.progress and all(p.plan_id == outcome.plan_id for p in handle.progress)
+    assert outcome.has_trajectory and outcome.recording_path.endswith(f"_{outcome.plan_id}.mcap")
+
+
 def test_tocsd_call_with_a_task_file(node_process, first_plan, tmp_path):
     task = tmp_path / "task.yaml"
     task.write_text(TASK_YAML)

@@ -14,11 +14,19 @@ by rclpy otherwise), and the request is validated before anything is sent, exact
 validates it (robot, preset, end-effector and option names, finite numbers, unit normals, ...): a bad
 request raises ``PlanningError`` with the node's error code and message. With ``action=True`` progress
 comes to ``on_progress`` and a goal can be cancelled (``send`` returns a ``PlanHandle``).
+
+A goal is never sent twice. Right after ``wait_for_server`` the node may not yet have discovered this
+client's response readers, and its middleware then drops the goal response ("failed to send response
+(timeout)") although the goal was accepted and is being planned. The client therefore chooses the goal's
+UUID itself and also follows the action's status topic: a goal listed there was accepted, response or
+not. A result that does not come within ``RESULT_GRACE_S`` of the goal's terminal status is requested
+again (a result request is idempotent).
 """
 from __future__ import annotations
 
 import threading
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
@@ -31,6 +39,7 @@ OPTION_NAMES = ("population_size", "elites", "max_iterations", "free_phases", "m
 SURFACE_KEYS = ("name", "origin", "normal", "axis_u", "half_length_u", "half_length_v", "friction", "thickness",
                 "allowed_end_effectors", "kind")
 TASK_KEYS = ("robot", "environment", "goal", "options")
+RESULT_GRACE_S = 5.0  # after a terminal status, wait this long for the result before requesting it again
 
 
 def _invalid(message: str) -> PlanningError:
@@ -210,6 +219,39 @@ class PlanOutcome:
                 "contact_sequence": [[list(e), d] for e, d in self.contact_sequence]}
 
 
+class GoalStatusBoard:
+    """The latest status of every goal the action server lists on its status topic, fed by the spinner
+    thread; waiters are woken on every status message and whenever ``notify`` is called."""
+
+    TERMINAL = (4, 5, 6)  # action_msgs/GoalStatus SUCCEEDED, CANCELED, ABORTED
+
+    def __init__(self) -> None:
+        self.changed = threading.Condition()  # an RLock: a done callback may notify from inside a wait
+        self._status: dict[bytes, int] = {}
+        self._terminal_at: dict[bytes, float] = {}
+
+    def update(self, message: Any) -> None:
+        with self.changed:
+            for entry in message.status_list:
+                key = bytes(entry.goal_info.goal_id.uuid)
+                self._status[key] = int(entry.status)
+                if entry.status in self.TERMINAL:
+                    self._terminal_at.setdefault(key, time.monotonic())
+            self.changed.notify_all()
+
+    def notify(self, _future: Any = None) -> None:
+        with self.changed:
+            self.changed.notify_all()
+
+    def listed(self, goal_id: Any) -> bool:
+        return bytes(goal_id.uuid) in self._status
+
+    def terminal_for(self, goal_id: Any) -> float | None:
+        """Seconds since the goal's terminal status arrived, None while it is not terminal."""
+        since = self._terminal_at.get(bytes(goal_id.uuid))
+        return None if since is None else time.monotonic() - since
+
+
 class PlanHandle:
     """A goal sent through the action: progress, cancel, result."""
 
@@ -217,13 +259,22 @@ class PlanHandle:
         self._client = client
         self._goal = goal_handle
         self.progress = progress
-        self._result_future = client._in_spinner(goal_handle.get_result_async, client.wait_s)
-        if self._result_future is None:
-            raise TimeoutError(f"the result request could not be sent in {client.wait_s} s")
+        self._result_futures: list = []
+        self._request_result()
+
+    def _request_result(self) -> None:
+        future = self._client._in_spinner(self._goal.get_result_async, self._client.wait_s)
+        if future is None:
+            raise TimeoutError(f"the result request could not be sent in {self._client.wait_s} s")
+        future.add_done_callback(self._client._status.notify)
+        self._result_futures.append(future)
+
+    def _answer(self) -> Any:
+        return next((f.result() for f in self._result_futures if f.done()), None)
 
     @property
     def done(self) -> bool:
-        return self._result_future.done()
+        return any(f.done() for f in self._result_futures)
 
     def cancel(self, timeout_s: float = 10.0) -> bool:
         """Ask the node to cancel; True if it accepted (the result then comes as canceled)."""
@@ -234,9 +285,21 @@ class PlanHandle:
     def result(self, timeout_s: float | None = None) -> PlanOutcome:
         from action_msgs.msg import GoalStatus
 
-        wrapped = self._client._wait(self._result_future, timeout_s)
-        if wrapped is None:
-            raise TimeoutError(f"no result within {timeout_s} s")
+        board = self._client._status
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while (wrapped := self._answer()) is None:
+            remaining = None if deadline is None else deadline - time.monotonic()
+            if remaining is not None and remaining <= 0:
+                raise TimeoutError(f"no result within {timeout_s} s")
+            since = board.terminal_for(self._goal.goal_id)
+            if since is not None and since >= RESULT_GRACE_S * len(self._result_futures):
+                self._client._node.get_logger().warning(
+                    f"goal finished {since:.1f} s ago but its result has not arrived: requesting it again")
+                self._request_result()  # outside the board's lock: the spinner takes it to deliver statuses
+                continue
+            with board.changed:
+                if self._answer() is None:
+                    board.changed.wait(RESULT_GRACE_S if remaining is None else min(remaining, RESULT_GRACE_S))
         status = {GoalStatus.STATUS_SUCCEEDED: "succeeded", GoalStatus.STATUS_CANCELED: "canceled",
                   GoalStatus.STATUS_ABORTED: "aborted"}.get(wrapped.status, f"status {wrapped.status}")
         return PlanOutcome.from_msg(wrapped.result, status, self.progress)
@@ -249,8 +312,10 @@ class PlanClient:
     def __init__(self, node: str = NODE_NAME, domain_id: int | None = None, wait_s: float = 30.0,
                  client_name: str = "tocsd_plan_client") -> None:
         import rclpy
+        from action_msgs.msg import GoalStatusArray
         from rclpy.action import ActionClient
         from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import qos_profile_action_status_default
         from rclpy.signals import SignalHandlerOptions
         from tocsd_msgs.action import PlanMotion as PlanMotionAction
         from tocsd_msgs.srv import PlanMotion
@@ -265,6 +330,9 @@ class PlanClient:
         self._executor.add_node(self._node)
         self._service = self._node.create_client(PlanMotion, f"/{self.node_name}/plan")
         self._action = ActionClient(self._node, PlanMotionAction, f"/{self.node_name}/plan_motion")
+        self._status = GoalStatusBoard()
+        self._node.create_subscription(GoalStatusArray, f"/{self.node_name}/plan_motion/_action/status",
+                                       self._status.update, qos_profile_action_status_default)
         self._closing = threading.Event()
         self._spinner = threading.Thread(target=self._spin, name="tocsd-plan-client", daemon=True)
         self._spinner.start()
@@ -342,6 +410,7 @@ class PlanClient:
              timeout_s: float | None = None) -> PlanHandle:
         """Send the request as an action goal; returns once the node accepted it."""
         from tocsd_msgs.action import PlanMotion as PlanMotionAction
+        from unique_identifier_msgs.msg import UUID
 
         if not self._action.wait_for_server(timeout_sec=self.wait_s):
             raise TimeoutError(f"the planner's action /{self.node_name}/plan_motion did not appear in {self.wait_s} s")
@@ -355,11 +424,35 @@ class PlanClient:
                 on_progress(message.feedback.progress)
 
         wait_s = self.wait_s if timeout_s is None else timeout_s
-        sent = self._in_spinner(lambda: self._action.send_goal_async(goal, feedback_callback=feedback), wait_s)
-        handle = None if sent is None else self._wait(sent, wait_s)
-        if handle is None or not handle.accepted:
-            raise RuntimeError("the planner did not accept the goal")
+        goal_id = UUID(uuid=list(uuid.uuid4().bytes))
+        sent = self._in_spinner(lambda: self._action.send_goal_async(goal, feedback, goal_id), wait_s)
+        handle = None if sent is None else self._accepted_goal(sent, goal_id, wait_s)
+        if handle is None:
+            raise RuntimeError(f"the planner neither answered the goal nor listed it as accepted in {wait_s} s")
+        if not handle.accepted:
+            raise RuntimeError("the planner rejected the goal")
         return PlanHandle(self, handle, progress)
+
+    def _accepted_goal(self, sent: Any, goal_id: Any, timeout_s: float) -> Any:
+        """The goal handle from the goal response, or one made from the status topic when the node lists the
+        goal (it was accepted) but its response is lost; None if neither comes within ``timeout_s``."""
+        from rclpy.action.client import ClientGoalHandle
+        from tocsd_msgs.action import PlanMotion as PlanMotionAction
+
+        deadline = time.monotonic() + timeout_s
+        sent.add_done_callback(self._status.notify)
+        with self._status.changed:
+            while not sent.done():
+                if self._status.listed(goal_id):
+                    self._node.get_logger().warning("the goal response was lost; the planner lists the goal as "
+                                                    "accepted on its status topic: following it from there")
+                    response = PlanMotionAction.Impl.SendGoalService.Response(accepted=True)
+                    return ClientGoalHandle(self._action, goal_id, response)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._status.changed.wait(remaining)
+            return sent.result()
 
 
 def call_main(argv: Sequence[str]) -> int:
