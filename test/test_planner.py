@@ -31,6 +31,9 @@ def test_flat_plan_is_feasible_with_progress_and_physics_check() -> None:
     assert [p.evaluated for p in progress] == sorted(p.evaluated for p in progress)
     assert result.physics.max_base_wrench_residual < 1e-2 and result.physics.worst_effort_ratio <= 1 + 1e-4
     assert result.polish is None  # feasibility: the first feasible plan is returned as it is
+    # every solved candidate reports its worker's memory high-water mark (a built Talos solver: > 100 MB)
+    assert all(c.peak_rss_mb > 100 for c in result.candidates if c.violations is not None)
+    assert result.summary()["worker_peak_rss_mb"] == max(c.peak_rss_mb for c in result.candidates if c.peak_rss_mb)
 
 
 def iteration_one(workers: int) -> dict[int, list[dict]]:

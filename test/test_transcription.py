@@ -10,8 +10,8 @@ import pytest
 from tocsd_ros.core.environment import make_surface
 from tocsd_ros.core.robot import load_robot
 from tocsd_ros.core.trajopt import surface_values
-from tocsd_ros.core.transcription import (FAMILIES, ProblemShape, build_nlp, solid_clearance_overestimate,
-                                          surface_clearance)
+from tocsd_ros.core.transcription import (FAMILIES, ProblemShape, _assemble, build_nlp,
+                                          solid_clearance_overestimate, surface_clearance)
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +48,20 @@ def test_assembled_jacobian_and_hessian_match_casadi(problem) -> None:
     hess = derivatives["hess_lag"](x_value, p_value, 0.7, lam_g_value)
     np.testing.assert_allclose(np.asarray(ca.densify(jac)), jac_expected, rtol=1e-8, atol=1e-8)
     np.testing.assert_allclose(np.asarray(ca.densify(hess)), hess_expected, rtol=1e-7, atol=1e-7)
+
+
+def test_assembly_sums_repeated_entries() -> None:
+    """Entries named up to six times, in any order: the assembled matrix holds each position's sum."""
+    rng = np.random.default_rng(5)
+    rows, cols = rng.integers(0, 7, 300), rng.integers(0, 5, 300)
+    rows[:6], cols[:6] = 3, 2  # one position six times, the rest as they fall
+    values = rng.standard_normal(300)
+    symbols = ca.MX.sym("v", 300)
+    matrix = ca.Function("m", [symbols], [_assemble(7, 5, rows, cols, symbols)])(values)
+    expected = np.zeros((7, 5))
+    np.add.at(expected, (rows, cols), values)
+    assert matrix.nnz() == len(set(zip(rows.tolist(), cols.tolist())))
+    np.testing.assert_allclose(np.asarray(ca.densify(matrix)), expected, rtol=1e-14, atol=1e-14)
 
 
 @pytest.mark.parametrize("half_extents", [(1.5, 0.01, 0.01), (0.3, 0.3, 0.001), (0.0005, 0.0005, 0.15)])

@@ -73,6 +73,7 @@ def run_plan(args: argparse.Namespace) -> int:
     from tocsd_ros.core.params import load_scenario
     from tocsd_ros.core.planner import Planner, request_for_scenario
     from tocsd_ros.core.robot import load_robot
+    from tocsd_ros.core.result import process_peak_rss_mb
     from tocsd_ros.io.render import render_plan, save_trajectory_files
     from tocsd_ros.io.serialization import json_default
     from tocsd_ros.ros.recorder import write_plan
@@ -104,6 +105,9 @@ def run_plan(args: argparse.Namespace) -> int:
     print(f"feasible={result.feasible} violations={result.violations} wall_time={result.planning_time:.1f}s "
           f"cem_iterations={result.cem_iterations} evaluations={result.evaluations} objective={result.objective}"
           f" value={result.objective_value} -> {out / 'summary.json'}")
+    worker_peak = result.worker_peak_rss_mb
+    print(f"memory: peak resident set of a solving worker {'-' if worker_peak is None else f'{worker_peak:.0f} MB'}, "
+          f"of this process {process_peak_rss_mb():.0f} MB")
     return 0 if result.feasible else 1
 
 

@@ -13,7 +13,6 @@ import argparse
 import dataclasses
 import json
 import os
-import resource
 import statistics
 import sys
 from typing import Callable, Sequence
@@ -22,6 +21,7 @@ from ..core import trajopt
 from ..core.environment import make_environment
 from ..core.errors import PlanningError
 from ..core.params import PARAMETERIZATIONS, load_scenario
+from ..core.result import process_peak_rss_mb
 from ..core.robot import load_robot
 from ..core.schedule import ContactSchedule, make_phase, phase_from_dict
 from ..core.verify import physics_check
@@ -84,7 +84,7 @@ def bench_record(scenario_name: str, parameterization: str, repeats: int, linear
             "ct_base_force_residual_max": check.ct_base_force_residual_max,
             "ct_max_node_defect": check.ct_max_node_defect,
             "rss_after_solves_mb": current_rss_mb(),
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+            "peak_rss_mb": process_peak_rss_mb()}
 
 
 def current_rss_mb() -> float:

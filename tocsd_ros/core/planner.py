@@ -93,6 +93,7 @@ class CandidateRecord:
     solve_time_s: float | None
     violated_groups: dict[str, int]
     origin: str = "sampled"  # or "retimed": the kept plan's schedule with shorter free phases (min_time)
+    peak_rss_mb: float | None = None  # the solving worker's resident-memory high-water mark after it
 
 
 @dataclass
@@ -135,6 +136,14 @@ class PlanResult:
     # (elapsed s, evaluations, objective value) each time the kept plan's objective value improved
     objective_history: list[tuple[float, int, float]] = field(default_factory=list)
 
+    @property
+    def worker_peak_rss_mb(self) -> float | None:
+        """The largest resident-memory high-water mark a solving worker reported (None: none solved)."""
+        peaks = [c.peak_rss_mb for c in self.candidates if c.peak_rss_mb is not None]
+        if self.polish and self.polish.get("peak_rss_mb") is not None:
+            peaks.append(self.polish["peak_rss_mb"])
+        return max(peaks, default=None)
+
     def summary(self) -> dict:
         return {"plan_id": self.plan_id, "code": self.code.name, "message": self.message,
                 "feasible": self.feasible, "violations": self.violations, "wall_time_s": self.planning_time,
@@ -144,6 +153,7 @@ class PlanResult:
                 "contact_sequence": self.schedule, "seed": self.seed, "scenario": self.scenario,
                 "best_violations_per_iteration": self.best_violations_per_iteration,
                 "physics_check": self.physics.as_dict() if self.physics else None, "polish": self.polish,
+                "worker_peak_rss_mb": self.worker_peak_rss_mb,
                 "candidates": [c.__dict__ for c in self.candidates]}
 
 
@@ -310,7 +320,7 @@ class _PlanRun:
                 self._keep(outcome, fitness, key, evaluations=len(self.candidates) + 1)
             record = CandidateRecord(self.iteration, index, schedule_to_dicts(schedule), fitness, outcome.violations,
                                      None, outcome.stats.status, outcome.stats.iterations, outcome.stats.solve_time_s,
-                                     outcome.violated_groups, origin)
+                                     outcome.violated_groups, origin, outcome.stats.peak_rss_mb)
         else:
             reason = outcome.reason if isinstance(outcome, EvalFailure) else f"error: unexpected {outcome!r}"
             record = CandidateRecord(self.iteration, index, schedule_to_dicts(schedule), float("nan"), None, reason,
@@ -435,7 +445,7 @@ class _PlanRun:
         info = {"violations_before": self.best.violations, "violations_after": outcome.violations,
                 "fitness_before": self.best_fitness, "fitness_after": fitness, "kept": kept,
                 "iterations": outcome.stats.iterations, "status": outcome.stats.status,
-                "solve_time_s": outcome.stats.solve_time_s}
+                "solve_time_s": outcome.stats.solve_time_s, "peak_rss_mb": outcome.stats.peak_rss_mb}
         if kept:
             self._keep(outcome, fitness, self.best_key, evaluations=len(self.candidates))
         return info

@@ -1,6 +1,7 @@
 """In-memory result types shared by the TO, the planner, recording, figures and the ROS layer."""
 from __future__ import annotations
 
+import resource
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -77,6 +78,11 @@ class PhysicsCheck:
         return dict(self.__dict__)
 
 
+def process_peak_rss_mb() -> float:
+    """This process's resident-memory high-water mark (Linux ru_maxrss is in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 @dataclass
 class SolveStats:
     status: str
@@ -88,6 +94,7 @@ class SolveStats:
     variables: int
     constraints: int
     nodes: int
+    peak_rss_mb: float = 0.0  # resident-memory high-water mark of the process that solved, after the solve
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)

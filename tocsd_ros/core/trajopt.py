@@ -49,7 +49,7 @@ from .environment import Environment, Surface
 from .errors import ErrorCode, PlanningError
 from .guess import kinematic_guess, spline_motion
 from .params import TaskGoal, TrajOptSettings
-from .result import SolveStats, Trajectory, TrajOptResult
+from .result import SolveStats, Trajectory, TrajOptResult, process_peak_rss_mb
 from .robot import RobotModel, load_robot
 from .schedule import ContactSchedule
 from .codegen import cached_derivatives, is_cached
@@ -821,7 +821,8 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     solve_stats = SolveStats(status=status, iterations=int(stats.get("iter_count", 0)),
                              build_time_s=problem.build_time_s if first_solve else 0.0, setup_time_s=setup_time,
                              solve_time_s=solve_time, function_eval_time_s=float(eval_time),
-                             variables=layout.n_x, constraints=layout.n_g, nodes=shape.n_intervals + 1)
+                             variables=layout.n_x, constraints=layout.n_g, nodes=shape.n_intervals + 1,
+                             peak_rss_mb=process_peak_rss_mb())
     trajectory = extract_trajectory(robot, environment, schedule, layout, PARAMETERIZATIONS[shape.parameterization],
                                     x, g, setup["nodes"])
     groups = _violated_groups(layout, g_mask, x_mask)

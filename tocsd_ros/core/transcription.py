@@ -497,17 +497,27 @@ def _triplets(pattern: ca.Sparsity) -> tuple[np.ndarray, np.ndarray]:
 
 def _assemble(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndarray,
               nonzeros: ca.MX) -> ca.MX:
-    """Sparse MX matrix whose entry (rows[t], cols[t]) is the sum of nonzeros[t] over duplicates."""
+    """Sparse MX matrix whose entry (rows[t], cols[t]) is the sum of nonzeros[t] over duplicates.
+
+    Duplicates are summed in layers: the first occurrence of every entry gathered into one vector, then
+    each later occurrence (second, third, ...) added to it as a sparse vector. A (unique x entries)
+    selection matrix times the entries did the same with a 300 MB transient on the Talos Hessian (two
+    million entries, half of them duplicates), the peak of a worker's whole life."""
     keys = cols * n_rows + rows  # column-major keys sort into CCS order
     unique, inverse = np.unique(keys, return_inverse=True)
     u_rows, u_cols = unique % n_rows, unique // n_rows
     colind = np.searchsorted(u_cols, np.arange(n_cols + 1))
     pattern = ca.Sparsity(n_rows, n_cols, colind.tolist(), u_rows.tolist())
-    if len(unique) == len(keys):
-        values = nonzeros[np.argsort(inverse).tolist()]  # a permutation: plain gather
-    else:
-        summing = ca.DM(ca.Sparsity.triplet(len(unique), len(keys), inverse.tolist(), list(range(len(keys)))), 1.0)
-        values = ca.mtimes(summing, nonzeros)
+    by_entry = np.argsort(inverse, kind="stable")  # entries grouped by the unique entry they add to
+    group_starts = np.flatnonzero(np.r_[True, np.diff(inverse[by_entry]) != 0])
+    occurrence = np.empty(len(keys), dtype=np.int64)
+    occurrence[by_entry] = np.arange(len(keys)) - np.repeat(group_starts, np.diff(np.r_[group_starts, len(keys)]))
+    values = nonzeros[by_entry[group_starts].tolist()]
+    for layer in range(1, int(occurrence.max(initial=0)) + 1):
+        entries = np.flatnonzero(occurrence == layer)  # at most one per unique entry
+        entries = entries[np.argsort(inverse[entries])]
+        targets = inverse[entries].tolist()
+        values = values + ca.MX(ca.Sparsity(len(unique), 1, [0, len(targets)], targets), nonzeros[entries.tolist()])
     return ca.MX(pattern, values)
 
 
