@@ -1,9 +1,12 @@
-"""Benchmarks: ``tocsd bench trajopt`` times the whole-body TO on fixed, known-good candidates.
+"""Benchmarks: ``tocsd bench trajopt`` times the whole-body TO on fixed candidates: a handrail gait that is
+feasible and physical between the nodes, and a chimney schedule that was feasible under the first
+transcription and is not at today's effort limits (1 306 violated rows after 60 iterations, 2026-12-20;
+README *Known limitations*), kept as the chimney's load of the same size.
 
 Per (scenario, parameterisation, linear solver) the solver is built once (first solve), then the same
 candidate is solved again ``--repeats`` times on the reused solver, cold-started, with the scenario's
 iteration budget; the record holds the build time, the medians of the reused solves, the plan's
-continuous-time check, the process's resident memory after the solves and its peak (the build's).
+continuous-time check, the process's resident memory after the solves and its high-water mark.
 Records of one run are side by side on the same machine state. One human-readable line per record,
 then the records as a JSON list on the last line.
 """
@@ -38,7 +41,8 @@ def _handrails_free() -> list[tuple[list[str], float]]:
 
 
 def _chimney_free() -> list[tuple[list[str], float]]:
-    """The free phases of a feasible chimney plan (dz = 1 m, ``tocsd bench experiments`` seed 3)."""
+    """The free phases of the chimney plan (dz = 1 m) that ``tocsd bench experiments`` seed 3 found feasible
+    under the first transcription (only at its nodes); not feasible now."""
     return [([LF, RF], 0.502), ([LH, RH], 0.202), ([RF], 0.502), ([RF, LH, RH], 0.202), ([LF, RH], 0.212),
             ([LF, RH], 0.268), ([RF, LH, RH], 0.202), ([LF, RF, RH], 0.264)]
 
@@ -88,7 +92,7 @@ def bench_record(scenario_name: str, parameterization: str, repeats: int, linear
 
 
 def current_rss_mb() -> float:
-    """Resident memory now (a worker's steady state between candidates; the peak is the build's)."""
+    """Resident memory now (a worker's steady state between candidates)."""
     with open("/proc/self/statm") as statm:
         return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
 
