@@ -220,23 +220,25 @@ class PlanOutcome:
 
 
 class GoalStatusBoard:
-    """The latest status of every goal the action server lists on its status topic, fed by the spinner
-    thread; waiters are woken on every status message and whenever ``notify`` is called."""
-
-    TERMINAL = (4, 5, 6)  # action_msgs/GoalStatus SUCCEEDED, CANCELED, ABORTED
+    """The goals the action server lists on its status topic (each message lists all it tracks) and when
+    each was first seen terminal, fed by the spinner thread; waiters are woken on every status message and
+    whenever ``notify`` is called."""
 
     def __init__(self) -> None:
+        from action_msgs.msg import GoalStatus
+
         self.changed = threading.Condition()  # an RLock: a done callback may notify from inside a wait
-        self._status: dict[bytes, int] = {}
+        self._terminal = (GoalStatus.STATUS_SUCCEEDED, GoalStatus.STATUS_CANCELED, GoalStatus.STATUS_ABORTED)
+        self._listed: set[bytes] = set()
         self._terminal_at: dict[bytes, float] = {}
 
     def update(self, message: Any) -> None:
         with self.changed:
-            for entry in message.status_list:
-                key = bytes(entry.goal_info.goal_id.uuid)
-                self._status[key] = int(entry.status)
-                if entry.status in self.TERMINAL:
-                    self._terminal_at.setdefault(key, time.monotonic())
+            self._listed = {bytes(entry.goal_info.goal_id.uuid) for entry in message.status_list}
+            now = time.monotonic()
+            self._terminal_at = {key: self._terminal_at.get(key, now) for key, status in
+                                 ((bytes(e.goal_info.goal_id.uuid), e.status) for e in message.status_list)
+                                 if status in self._terminal}
             self.changed.notify_all()
 
     def notify(self, _future: Any = None) -> None:
@@ -244,7 +246,7 @@ class GoalStatusBoard:
             self.changed.notify_all()
 
     def listed(self, goal_id: Any) -> bool:
-        return bytes(goal_id.uuid) in self._status
+        return bytes(goal_id.uuid) in self._listed
 
     def terminal_for(self, goal_id: Any) -> float | None:
         """Seconds since the goal's terminal status arrived, None while it is not terminal."""
