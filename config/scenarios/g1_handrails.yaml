@@ -21,6 +21,3 @@ search:
   allowed_codes: []   # every code but all four in contact
 trajopt:
   max_solver_iterations: 50
-  # Interpreted derivatives: compiling G1's (35 DoF) took longer than the 300 s candidate timeout on
-  # the shared 2-core machine; interpreted, a build costs ~25 s per worker and an iteration ~0.5 s.
-  compile_derivatives: false
