@@ -234,10 +234,10 @@ class GoalStatusBoard:
 
     def update(self, message: Any) -> None:
         with self.changed:
-            self._listed = {bytes(entry.goal_info.goal_id.uuid) for entry in message.status_list}
+            goals = [(bytes(entry.goal_info.goal_id.uuid), entry.status) for entry in message.status_list]
             now = time.monotonic()
-            self._terminal_at = {key: self._terminal_at.get(key, now) for key, status in
-                                 ((bytes(e.goal_info.goal_id.uuid), e.status) for e in message.status_list)
+            self._listed = {key for key, _ in goals}
+            self._terminal_at = {key: self._terminal_at.get(key, now) for key, status in goals
                                  if status in self._terminal}
             self.changed.notify_all()
 

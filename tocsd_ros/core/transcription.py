@@ -514,8 +514,7 @@ def _assemble(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndarray,
     occurrence[by_entry] = np.arange(len(keys)) - np.repeat(group_starts, np.diff(np.r_[group_starts, len(keys)]))
     values = nonzeros[by_entry[group_starts].tolist()]
     for layer in range(1, int(occurrence.max(initial=0)) + 1):
-        entries = np.flatnonzero(occurrence == layer)  # at most one per unique entry
-        entries = entries[np.argsort(inverse[entries])]
+        entries = by_entry[occurrence[by_entry] == layer]  # at most one per unique entry, in its order
         targets = inverse[entries].tolist()
         values = values + ca.MX(ca.Sparsity(len(unique), 1, [0, len(targets)], targets), nonzeros[entries.tolist()])
     return ca.MX(pattern, values)
