@@ -76,11 +76,12 @@ class Case:
 
 @pytest.fixture(scope='module', params=[*known_robots(), 'small'])
 def case(request) -> Case:
-    """A robot with its description's contact frames (some added there, at an offset), or the test model."""
+    """A robot with its description's contact points (frames added there: at an offset, a line's two ends), or
+    the test model."""
     if request.param == 'small':
         return Case(build_small_model(), [f'f{k}' for k in range(8)])
     robot = load_robot(request.param)
-    return Case(robot.model, robot.contact_frames)
+    return Case(robot.model, robot.point_frames)
 
 
 def np_(x):

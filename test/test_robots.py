@@ -28,6 +28,7 @@ from tocsd_ros.io.render import load_trajectory_files, robot_of, save_trajectory
 # nq, nv, mass [kg], end-effectors in bit order, top of the drawn robot (60-triangle links) [m]
 EXPECTED = {
     "talos": (39, 38, 90.272, ["left_foot", "right_foot", "left_hand", "right_hand"], 1.692),
+    "talos_line_feet": (39, 38, 90.272, ["left_foot", "right_foot", "left_hand", "right_hand"], 1.692),
     "g1": (36, 35, 33.341, ["left_foot", "right_foot", "left_hand", "right_hand"], 1.286),
     "go2": (19, 18, 16.085, ["lf_foot", "rf_foot", "lh_foot", "rh_foot"], 0.424),
     "solo12": (19, 18, 2.500, ["lf_foot", "rf_foot", "lh_foot", "rh_foot"], 0.262),
@@ -48,7 +49,10 @@ def test_description_loads(name: str) -> None:
     assert (robot.model.nq, robot.model.nv) == (nq, nv)
     assert robot.mass == pytest.approx(mass, abs=1e-3)
     assert robot.ee_names == ee and [e.bit for e in robot.end_effectors] == list(range(len(ee)))
-    assert {e.contact for e in robot.end_effectors} == {"point"}
+    # the soles of talos_line_feet are line contacts (two forces each), every other end-effector a point
+    lines = {"talos_line_feet": ["left_foot", "right_foot"]}.get(name, [])
+    assert [e.name for e in robot.end_effectors if e.contact == "line"] == lines
+    assert len(robot.contact_points) == len(ee) + len(lines)
     q = robot.reference_q
     assert np.all(q[7:] >= robot.q_lower[7:]) and np.all(q[7:] <= robot.q_upper[7:])
     assert np.linalg.norm(q[3:7]) == pytest.approx(1.0)
@@ -82,6 +86,22 @@ def test_added_contact_frames_sit_where_described() -> None:
     assert np.allclose(ankle.actInv(sole).translation, [0.038, 0.0, -0.0354], atol=1e-12)
 
 
+def test_a_line_contact_has_two_points_along_its_axis() -> None:
+    talos = load_robot("talos_line_feet")
+    foot = talos.end_effector("right_foot")
+    assert [p.frame for p in foot.points] == ["right_sole_link_plus", "right_sole_link_minus"]
+    assert [p.along for p in foot.points] == [-1, 0]  # the second point's motion along x is implied
+    data = talos.model.createData()
+    pin.framesForwardKinematics(talos.model, data, talos.reference_q)
+    sole = data.oMf[talos.model.getFrameId("right_sole_link")]
+    for point, x in zip(foot.points, (0.08, -0.08)):
+        assert np.allclose(sole.actInv(data.oMf[talos.model.getFrameId(point.frame)]).homogeneous,
+                           pin.SE3(np.eye(3), np.array([x, 0.0, 0.0])).homogeneous, atol=1e-12)
+    assert talos.point_owner.tolist() == [0, 0, 1, 1, 2, 3]
+    assert talos.body_names[:6] == ["left_foot_plus", "left_foot_minus", "right_foot_plus", "right_foot_minus",
+                                    "left_hand", "right_hand"]
+
+
 def test_force_capacity_is_where_the_first_joint_reaches_its_limit() -> None:
     talos = load_robot("talos")
     q = talos.reference_q
@@ -110,10 +130,19 @@ GO2 = {"urdf": "robots/go2_description/urdf/go2.urdf", "reference_posture": {"ba
      r"reference_posture names unknown joint 'knee'; joints: \['FL_calf_joint'"),
     ({"reference_posture": "standing"}, "names an SRDF state but the description has no srdf"),
     ({"end_effectors": [{"name": "lf_foot", "frame": "FL_foot", "contact": "plane"}]},
-     r"contact 'plane'; supported \['point'\]"),
+     r"contact 'plane'; supported \['point', 'line'\]"),
+    ({"end_effectors": [{"name": "lf_foot", "frame": "FL_foot", "contact": "line"}]},
+     r"'lf_foot': a line contact needs line: \{axis: x or y, half_length: metres > 0\}, got None"),
+    ({"end_effectors": [{"name": "lf_foot", "frame": "FL_foot", "contact": "line",
+                         "line": {"axis": "z", "half_length": 0.05}}]}, "a line contact needs line"),
+    ({"end_effectors": [{"name": "lf_foot", "frame": "FL_foot", "contact": "line",
+                         "line": {"axis": "x", "half_length": 0.0}}]}, r"line.half_length must be > 0 m, got 0.0"),
+    ({"end_effectors": [{"name": "lf_foot", "frame": "FL_foot", "line": {"axis": "x", "half_length": 0.05}}]},
+     "'line' is for contact: line only"),
     ({"end_effectors": [{"name": "lf_foot", "frame": "toe", "parent": "FL_toe"}]}, "parent frame 'FL_toe'"),
     ({"end_effectors": [{"name": "lf_foot", "frame": "paw"}]}, "frame 'paw' not in the URDF"),
     ({"end_effectors": []}, "end_effectors is empty"),
+    ({"extends": "atlas"}, r"extends = 'atlas': must name another known robot, one of \['"),
     ({"limits": {"effort": {"*_wheel": 3.0}}}, r"pattern '\*_wheel' matches no joint"),
     ({"limits": {"torque": {}}}, r"unknown kinds \['torque'\]; allowed \['effort', 'velocity', 'position'\]"),
     ({"meshes": "dae"}, r"meshes = 'dae'; allowed \['visual', 'collision'\]"),
@@ -238,7 +267,7 @@ def test_request_robot_selects_robot_and_its_scenario() -> None:
 
 def test_request_errors_name_what_is_allowed() -> None:
     with pytest.raises(PlanningError, match=r"unknown robot 'atlas'; known robots: "
-                                            r"\['g1', 'go2', 'solo12', 'talos'\]") as err:
+                                            r"\['g1', 'go2', 'solo12', 'talos', 'talos_line_feet'\]") as err:
         _request("atlas", "flat")
     assert err.value.code is ErrorCode.UNKNOWN_ROBOT
     with pytest.raises(PlanningError, match=r"scenario 'handrails' has fixed phases for end-effectors "

@@ -24,6 +24,7 @@ WALK = (0.3, 0.0, 0.0)
 TANGENT = TrajOptSettings(parameterization="tangent")
 # The baseline runs interpreted: compiling its derivatives once more would cost a fresh machine minutes.
 QUATERNION = TrajOptSettings(parameterization="quaternion", compile_derivatives=False)
+INTERPRETED_TANGENT = TrajOptSettings(parameterization="tangent", compile_derivatives=False)
 
 
 @pytest.fixture(scope="module")
@@ -231,6 +232,30 @@ def test_flat_walk_converges_and_is_physical(name: str, request, robot: RobotMod
         # The quaternion baseline integrates position with R_k v h and a first-order quaternion step:
         # it differs from the SE(3) exponential by O(h^2 |omega| |v|) (~2e-3 here), not a defect.
         assert_physical(check, robot, integration_tolerance=1e-2)
+
+
+def test_a_sole_carries_a_moment_along_its_line(flat) -> None:
+    """``talos_line_feet``'s soles are line contacts (heel and toe forces 16 cm apart): the same walk
+    converges, holds between the nodes, and in single support the centre of pressure moves along the
+    stance sole, which a point foot (no contact moment) cannot do."""
+    line_robot = load_robot("talos_line_feet")
+    res = trajopt.solve_schedule(flat, TaskGoal(WALK, True), feet_schedule(line_robot, (0.3, 0.5, 0.3, 0.5, 0.3)),
+                                 INTERPRETED_TANGENT, robot_name=line_robot.name, max_iterations=ITERATIONS)
+    assert res.violations == 0, res.violated_groups
+    tr = res.trajectory
+    assert tr.forces.shape[1] == len(line_robot.contact_points) == 6 and tr.force_owner == [0, 0, 1, 1, 2, 3]
+    assert_physical(physics_check(line_robot, flat, tr), line_robot, feasible_iterate=True)
+    normal = tr.forces[:, :4, 2]  # heel/toe normal forces of both feet (flat ground)
+    assert normal.min() >= -1e-6
+    single = tr.contact[:, 0] ^ tr.contact[:, 1]
+    centre = []  # centre of pressure along the stance sole (x of its frame), single-support nodes
+    weight = line_robot.mass * line_robot.gravity
+    for k in np.nonzero(single & (tr.ee_forces()[:, :2, 2].sum(axis=1) > 0.5 * weight))[0]:
+        foot = 0 if tr.contact[k, 0] else 1
+        plus, minus = normal[k, 2 * foot], normal[k, 2 * foot + 1]
+        centre.append(0.08 * (plus - minus) / (plus + minus))
+    assert len(centre) >= 4 and np.all(np.abs(centre) <= 0.08 + 1e-9)
+    assert np.ptp(centre) > 0.01  # it moves: the foot carries a varying moment about its lateral axis
 
 
 def test_handrail_walk_holds_between_the_nodes(robot: RobotModel) -> None:

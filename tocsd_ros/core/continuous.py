@@ -75,7 +75,7 @@ def displacement(v0: np.ndarray, a0: np.ndarray, a1: np.ndarray, h: float, tau: 
 class _Samples:
     """The integrated motion at every sub-step time (both ends of each interval included)."""
     interval: np.ndarray  # (S,) interval index of each sample
-    points: np.ndarray  # (S, E, 3) contact-point world positions
+    points: np.ndarray  # (S, P, 3) contact-point world positions (where the forces act)
     spheres: np.ndarray  # (S, C, 3) collision-sphere centres
     v: np.ndarray  # (S, nv)
     a: np.ndarray  # (S, nv)
@@ -85,12 +85,12 @@ class _Samples:
 
 
 class _Kinematics:
-    """One pin.Data and the frame ids the check reads (contact frames, collision spheres)."""
+    """One pin.Data and the frame ids the check reads (the forces' contact points, collision spheres)."""
 
-    def __init__(self, robot: RobotModel) -> None:
+    def __init__(self, robot: RobotModel, trajectory: Trajectory) -> None:
         self.model = robot.model
         self.data = self.model.createData()
-        self.contact_ids = [self.model.getFrameId(f) for f in robot.contact_frames]
+        self.contact_ids = [self.model.getFrameId(f) for f in trajectory.frames_of_forces(robot.contact_frames)]
         self.sphere_ids = [self.model.getFrameId(s.frame) for s in robot.collision_spheres]
         self.sphere_offsets = [np.asarray(s.offset, float) for s in robot.collision_spheres]
 
@@ -138,7 +138,7 @@ def _integrate(kin: _Kinematics, trajectory: Trajectory, step_s: float) -> _Samp
 
 
 def _node_points_and_speeds(kin: _Kinematics, trajectory: Trajectory) -> tuple[np.ndarray, np.ndarray]:
-    """Contact-point positions (K+1, E, 3) and world linear speeds (K+1, E) at the nodes."""
+    """Contact-point positions (K+1, P, 3) and world linear speeds (K+1, P) at the nodes."""
     n = len(trajectory.times)
     points = np.zeros((n, len(kin.contact_ids), 3))
     speeds = np.zeros((n, len(kin.contact_ids)))
@@ -159,13 +159,13 @@ def stance_starts(contact: np.ndarray, surface: np.ndarray) -> np.ndarray:
 
 def _stance_slip(samples: _Samples, node_points: np.ndarray, trajectory: Trajectory) -> float:
     """Max distance of a stance contact point from its position at the stance's first node."""
-    contact, surface = trajectory.contact, trajectory.surface
+    contact, surface = trajectory.point_contact()
     starts = stance_starts(contact, surface)
     anchors = node_points.copy()
     for k in range(1, len(anchors)):
         keep = ~starts[k]
         anchors[k, keep] = anchors[k - 1, keep]
-    held = contact[:-1] & contact[1:] & (surface[:-1] == surface[1:])  # (K, E)
+    held = contact[:-1] & contact[1:] & (surface[:-1] == surface[1:])  # (K, P)
     slip = np.linalg.norm(samples.points - anchors[samples.interval], axis=-1)
     slip = np.where(held[samples.interval], slip, 0.0)
     return float(slip.max(initial=0.0))
@@ -186,11 +186,12 @@ def _penetration(samples: _Samples, robot: RobotModel, environment: Environment,
     """
     names = robot.ee_names
     owner = np.array([names.index(c.end_effector) if c.end_effector else -1 for c in robot.collision_spheres], int)
+    point_owner = trajectory.owner()
     radius = np.array([c.radius for c in robot.collision_spheres])
     touching = _touching(trajectory, len(environment.surfaces))[samples.interval]  # (S, E, N)
     depth = 0.0
     for s, srf in enumerate(environment.surfaces):
-        checked = np.array([srf.is_solid or srf.allows(n) for n in names]) & ~touching[:, :, s]
+        checked = np.array([srf.is_solid or srf.allows(names[i]) for i in point_owner]) & ~touching[:, point_owner, s]
         point_depth = np.where(checked, -srf.signed_distance(samples.points), 0.0)
         sphere_skip = (owner >= 0) & touching[:, np.maximum(owner, 0), s]
         sphere_depth = np.where(sphere_skip, 0.0, radius - srf.signed_distance(samples.spheres))
@@ -210,7 +211,7 @@ def _node_defects(model: pin.Model, samples: _Samples, trajectory: Trajectory) -
 
 def _touchdown_speed(node_speeds: np.ndarray, trajectory: Trajectory) -> float:
     """Max contact-point speed at the first node of a stance after t = 0 (an impact the grid may hide)."""
-    onset = stance_starts(trajectory.contact, trajectory.surface)[1:]
+    onset = stance_starts(*trajectory.point_contact())[1:]
     return float(np.where(onset, node_speeds[1:], 0.0).max(initial=0.0))
 
 
@@ -240,7 +241,7 @@ def continuous_check(robot: RobotModel, environment: Environment, trajectory: Tr
         raise ValueError(f"step_s must be > 0, got {step_s}")
     if len(trajectory.times) < 2:
         raise ValueError(f"a trajectory needs at least 2 nodes, got {len(trajectory.times)}")
-    kin = _Kinematics(robot)
+    kin = _Kinematics(robot, trajectory)
     samples = _integrate(kin, trajectory, step_s)
     node_points, node_speeds = _node_points_and_speeds(kin, trajectory)
     weight = robot.mass * robot.gravity

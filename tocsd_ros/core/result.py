@@ -14,8 +14,10 @@ class Trajectory:
     """A whole-body trajectory on the TO's nodes (Pinocchio conventions).
 
     ``q`` (K+1, nq) with the base as position + quaternion xyzw; ``v`` (K+1, nv) with the base as its
-    body twist; ``a``, ``forces`` (world frame, newtons, one 3D force per end-effector) and ``tau``
-    (joint efforts from the TO's inverse dynamics) live on the K intervals.
+    body twist; ``a``, ``forces`` (world frame, newtons, one 3D force per contact point) and ``tau``
+    (joint efforts from the TO's inverse dynamics) live on the K intervals. Force ``j`` acts at the
+    origin of frame ``force_frames[j]`` of end-effector ``force_owner[j]`` (both empty: one force per
+    end-effector at its contact frame, as plans recorded before line contacts).
     ``contact[k, i]`` says whether end-effector i is in contact at node k, on surface ``surface[k, i]``
     (an index into ``surface_names``, -1 when free).
 
@@ -38,10 +40,30 @@ class Trajectory:
     surface_names: list[str]
     schedule: ContactSchedule
     control_interpolation: str = "zero_order_hold"
+    force_frames: list[str] = field(default_factory=list)
+    force_owner: list[int] = field(default_factory=list)
 
     @property
     def duration(self) -> float:
         return float(self.times[-1])
+
+    def owner(self) -> np.ndarray:
+        """End-effector index of each force."""
+        return np.array(self.force_owner if self.force_owner else range(len(self.end_effectors)), int)
+
+    def frames_of_forces(self, robot_contact_frames: list[str]) -> list[str]:
+        return list(self.force_frames) if self.force_frames else list(robot_contact_frames)
+
+    def ee_forces(self) -> np.ndarray:
+        """(rows, E, 3) total force of each end-effector (the sum of its points')."""
+        out = np.zeros(self.forces.shape[:1] + (len(self.end_effectors), 3))
+        np.add.at(out, (slice(None), self.owner()), self.forces)
+        return out
+
+    def point_contact(self) -> tuple[np.ndarray, np.ndarray]:
+        """(contact, surface) per node and force: its end-effector's."""
+        owner = self.owner()
+        return self.contact[:, owner], self.surface[:, owner]
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         return {"times": self.times, "q": self.q, "v": self.v, "a": self.a, "forces": self.forces,

@@ -8,12 +8,16 @@ A robot description (one file per robot, ``config/robots/<name>.yaml``; see READ
 - ``end_effectors`` in a fixed order: end-effector ``i`` is bit ``i`` of a contact code, its name is what
   requests and scenarios use. Each has a contact ``frame`` (an existing one, or a new one placed at
   ``offset`` in the ``parent`` frame when the URDF has no frame at the contact point), a ``contact`` type
+  (``point``, or ``line`` with ``line: {axis: x|y, half_length: m}``: two forces along that frame axis)
   and the ``surface_kinds`` it may touch by default (a surface with a ``kind`` and no explicit
   ``allowed_end_effectors`` admits the end-effectors listing that kind);
 - ``limits``: optional overrides of the URDF's ``effort``, ``velocity`` and ``position`` limits, by joint
   name pattern (for URDFs that carry placeholders);
 - ``collision_spheres`` kept out of solids, and ``meshes`` (``visual`` or ``collision``): the URDF
   geometry drawn by the figures and the animation.
+
+A description may ``extends: <robot>`` another one (one level): its own top-level keys replace that
+robot's (``talos_line_feet``: Talos with line-contact soles).
 """
 from __future__ import annotations
 
@@ -34,7 +38,11 @@ import yaml
 from .errors import ErrorCode, PlanningError
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
-CONTACT_TYPES = ("point",)  # a 3D force at the frame origin (paper Sec. III-B); no contact moment
+# point: one 3D force at the frame origin (paper Sec. III-B), no contact moment; line: two 3D forces at
+# +-half_length along one axis of the frame (the authors' code models Talos's soles so), which carry a
+# moment about the other two axes (the centre of pressure moves along the line) and about the normal.
+CONTACT_TYPES = ("point", "line")
+LINE_AXES = {"x": 0, "y": 1}
 MESH_SOURCES = ("visual", "collision")
 LIMIT_KINDS = ("effort", "velocity", "position")
 
@@ -64,6 +72,22 @@ class EndEffector:
     bit: int
     contact: str = "point"
     surface_kinds: tuple[str, ...] = ()
+    points: tuple["ContactPoint", ...] = ()
+
+
+@dataclass(frozen=True)
+class ContactPoint:
+    """Where one 3D contact force acts: a frame of the model, on end-effector ``owner``.
+
+    ``along`` is the index (0 x, 1 y) of the owner frame's axis this point lies along from the other
+    point of a line contact (-1: the first point, or a point contact). Two points of one rigid body
+    are a fixed distance apart, so the second point's motion along that axis is implied by the
+    first's: its stick and at-rest rows hold only the two components across the line (all three
+    would make the constraint Jacobian rank-deficient)."""
+    name: str
+    frame: str
+    owner: int
+    along: int = -1
 
 
 @dataclass(frozen=True)
@@ -118,7 +142,17 @@ def robot_description(name: str) -> dict:
     path = config_dir() / "robots" / f"{name}.yaml"
     if not name or not path.is_file():
         raise PlanningError(ErrorCode.UNKNOWN_ROBOT, f"unknown robot {name!r}; known robots: {known_robots()}")
-    return yaml.safe_load(path.read_text())
+    spec = yaml.safe_load(path.read_text())
+    base = spec.pop("extends", None)
+    if base is None:
+        return spec
+    # A variant of another description: its top-level keys replace the base's (e.g. other end-effectors).
+    if base == name or not isinstance(base, str) or base not in known_robots():
+        raise _bad(name, f"extends = {base!r}: must name another known robot, one of {known_robots()}")
+    parent = robot_description(base)
+    if "extends" in yaml.safe_load((config_dir() / "robots" / f"{base}.yaml").read_text()):
+        raise _bad(name, f"extends {base!r}, which extends another robot: one level only")
+    return {**parent, **spec}
 
 
 def robot_surface_kinds(name: str) -> dict[str, tuple[str, ...]]:
@@ -163,6 +197,20 @@ class RobotModel:
         return [e.frame for e in self.end_effectors]
 
     @property
+    def contact_points(self) -> list[ContactPoint]:
+        """Every point a contact force acts at, end-effector by end-effector (a point contact: its frame)."""
+        return [p for e in self.end_effectors for p in e.points]
+
+    @property
+    def point_frames(self) -> list[str]:
+        return [p.frame for p in self.contact_points]
+
+    @property
+    def point_owner(self) -> np.ndarray:
+        """End-effector index of each contact point."""
+        return np.array([p.owner for p in self.contact_points], int)
+
+    @property
     def surface_kinds(self) -> dict[str, tuple[str, ...]]:
         """Per end-effector name, the surface kinds it may touch by default."""
         return {e.name: e.surface_kinds for e in self.end_effectors}
@@ -176,25 +224,25 @@ class RobotModel:
 
     @property
     def body_names(self) -> list[str]:
-        """Bodies kept clear of surfaces: the end-effector points, then the collision spheres."""
-        return self.ee_names + [sphere.name for sphere in self.collision_spheres]
+        """Bodies kept clear of surfaces: the contact points, then the collision spheres."""
+        return [p.name for p in self.contact_points] + [sphere.name for sphere in self.collision_spheres]
 
     @property
     def body_radii(self) -> np.ndarray:
-        return np.array([0.0] * len(self.end_effectors) + [sphere.radius for sphere in self.collision_spheres])
+        return np.array([0.0] * len(self.contact_points) + [sphere.radius for sphere in self.collision_spheres])
 
     @property
     def body_owner(self) -> list[int]:
         """Index of the end-effector whose limb carries each body (-1: none)."""
         names = self.ee_names
-        return list(range(len(names))) + [names.index(sphere.end_effector) if sphere.end_effector else -1
-                                          for sphere in self.collision_spheres]
+        return self.point_owner.tolist() + [names.index(sphere.end_effector) if sphere.end_effector else -1
+                                            for sphere in self.collision_spheres]
 
     def body_positions(self, q: np.ndarray) -> np.ndarray:
-        """World positions (n_bodies, 3) of the end-effector points and collision-sphere centres."""
+        """World positions (n_bodies, 3) of the contact points and collision-sphere centres."""
         data = self.model.createData()
         pin.framesForwardKinematics(self.model, data, q)
-        points = [data.oMf[self.model.getFrameId(e.frame)].translation for e in self.end_effectors]
+        points = [data.oMf[self.model.getFrameId(frame)].translation for frame in self.point_frames]
         for sphere in self.collision_spheres:
             placement = data.oMf[self.model.getFrameId(sphere.frame)]
             points.append(placement.act(np.asarray(sphere.offset, float)))
@@ -311,6 +359,37 @@ def _contact_frame(robot: str, model: pin.Model, ee: Mapping[str, Any]) -> str:
     return frame
 
 
+def _contact_points(robot: str, model: pin.Model, ee: Mapping[str, Any], frame: str, bit: int
+                    ) -> tuple[ContactPoint, ...]:
+    """A point contact's frame; for a line contact two new frames at +-``line.half_length`` along
+    ``line.axis`` (x or y) of the end-effector frame, named ``<frame>_plus`` and ``<frame>_minus``."""
+    if ee.get("contact", "point") == "point":
+        if "line" in ee:
+            raise _bad(robot, f"end-effector {ee['name']!r}: 'line' is for contact: line only")
+        return (ContactPoint(ee["name"], frame, bit),)
+    line = ee.get("line")
+    if not isinstance(line, Mapping) or set(line) != {"axis", "half_length"} or line["axis"] not in LINE_AXES:
+        raise _bad(robot, f"end-effector {ee['name']!r}: a line contact needs line: {{axis: x or y, half_length: "
+                   f"metres > 0}}, got {line!r}")
+    half = float(line["half_length"])
+    if not half > 0:
+        raise _bad(robot, f"end-effector {ee['name']!r}: line.half_length must be > 0 m, got {half}")
+    axis = LINE_AXES[line["axis"]]
+    parent_id = model.getFrameId(frame)
+    parent = model.frames[parent_id]
+    points = []
+    for k, (suffix, sign) in enumerate((("plus", 1.0), ("minus", -1.0))):
+        offset = np.zeros(3)
+        offset[axis] = sign * half
+        name = f"{frame}_{suffix}"
+        if model.existFrame(name):
+            raise _bad(robot, f"frame {name!r} (a line contact's point) already exists in the URDF")
+        model.addFrame(pin.Frame(name, parent.parentJoint, parent_id, parent.placement * pin.SE3(np.eye(3), offset),
+                                 pin.FrameType.OP_FRAME))
+        points.append(ContactPoint(f"{ee['name']}_{suffix}", name, bit, axis if k else -1))
+    return tuple(points)
+
+
 def _end_effectors(robot: str, model: pin.Model, specs: list[Mapping[str, Any]]) -> list[EndEffector]:
     if not specs:
         raise _bad(robot, "end_effectors is empty; a robot needs at least one")
@@ -322,7 +401,9 @@ def _end_effectors(robot: str, model: pin.Model, specs: list[Mapping[str, Any]])
         kinds = ee.get("surface_kinds", [])
         if not isinstance(kinds, list) or not all(isinstance(k, str) and k for k in kinds):
             raise _bad(robot, f"end-effector {ee['name']!r}: surface_kinds must be a list of names, got {kinds!r}")
-        out.append(EndEffector(ee["name"], _contact_frame(robot, model, ee), bit, contact, tuple(kinds)))
+        frame = _contact_frame(robot, model, ee)
+        out.append(EndEffector(ee["name"], frame, bit, contact, tuple(kinds),
+                               _contact_points(robot, model, ee, frame, bit)))
     names = [e.name for e in out]
     if len(set(names)) != len(names):
         raise _bad(robot, f"end-effector names must be unique, got {names}")

@@ -402,8 +402,13 @@ class CandidateNodes:
     displacement: np.ndarray  # goal displacement of the base
     home: np.ndarray  # (K+1, B, 3) body home points (reference posture along the base line)
     home_mid: np.ndarray  # (K, B, 3) the same at interval midpoints
-    initial_points: np.ndarray  # (E, 3) end-effector points at q0
-    final_points: np.ndarray  # (E, 3) the same at q0 moved by the goal displacement
+    initial_points: np.ndarray  # (P, 3) contact points at q0
+    final_points: np.ndarray  # (P, 3) the same at q0 moved by the goal displacement
+    owner: np.ndarray  # (P,) end-effector of each contact point
+
+    def per_point(self, mask: np.ndarray) -> np.ndarray:
+        """A (nodes or intervals, E) array taken per contact point: (.., P)."""
+        return mask[:, self.owner]
 
     @property
     def in_contact(self) -> np.ndarray:
@@ -471,9 +476,9 @@ def candidate_nodes(robot: RobotModel, environment: Environment, goal: TaskGoal,
     home_mid = bodies0[None] + (0.5 * (fraction[:-1] + fraction[1:]))[:, None, None] * displacement
     q_final = q0.copy()
     q_final[0:3] += displacement
-    n_ee = len(robot.end_effectors)
+    n_points = len(robot.contact_points)
     return CandidateNodes(times, dt, interval_phase, interval_surface, node_surface, targets, q0, displacement, home, home_mid,
-                          bodies0[:n_ee], robot.body_positions(q_final)[:n_ee])
+                          bodies0[:n_points], robot.body_positions(q_final)[:n_points], robot.point_owner)
 
 
 def variable_bounds(robot: RobotModel, goal: TaskGoal, layout: Layout, base_par: BaseParameterization,
@@ -490,9 +495,15 @@ def variable_bounds(robot: RobotModel, goal: TaskGoal, layout: Layout, base_par:
     lbx[layout.velocity[:, 6:]], ubx[layout.velocity[:, 6:]] = -v_lim, v_lim
     lbx[layout.velocity[0]] = ubx[layout.velocity[0]] = 0.0
     lbx[layout.velocity[-1]] = ubx[layout.velocity[-1]] = 0.0
-    zero_force = ~nodes.force_free
+    zero_force = ~nodes.per_point(nodes.force_free)
     lbx[layout.force[zero_force]] = ubx[layout.force[zero_force]] = 0.0
     return lbx, ubx
+
+
+def held_rows(robot: RobotModel) -> list[list[int]]:
+    """Per contact point, its stick and at-rest rows a stance holds (``transcription``: a line's second
+    point has its component along the line last, implied by the first point)."""
+    return [[0, 1, 2] if p.along < 0 else [0, 1] for p in robot.contact_points]
 
 
 def clearance_active(robot: RobotModel, environment: Environment, home: np.ndarray,
@@ -529,26 +540,28 @@ def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoa
     lbg[rows["velocity_mid"][:, speed_limited]], ubg[rows["velocity_mid"][:, speed_limited]] = -1.0, 1.0
     limited = np.isfinite(robot.effort_limit[6:])
     lbg[rows["effort"][:, limited]], ubg[rows["effort"][:, limited]] = -1.0, 1.0
-    cone = rows["cone"][nodes.force_free]  # (n_active, 5)
+    cone = rows["cone"][nodes.per_point(nodes.force_free)]  # (n_active, 5)
     lbg[cone[:, 0]], ubg[cone[:, 0]] = 0.0, INF
     ubg[cone[:, 1:]] = 0.0
-    equal(rows["stick"][nodes.sticking])
+    held = held_rows(robot)
+    sticking = nodes.per_point(nodes.sticking)
+    for p in range(len(nodes.owner)):
+        equal(rows["stick"][sticking[:, p], p][:, held[p]])
     # Node 0 is fixed by bounds: rows of x_0 alone would be constant (a rank-deficient Jacobian).
-    onset = nodes.onset.copy()
+    onset = nodes.per_point(nodes.onset)
     onset[0] = False
-    for k, i in zip(*np.nonzero(onset)):
-        srf = environment.surfaces[nodes.node_surface[k, i]]
-        slot = rows["slot"][k, i]
+    for k, p in zip(*np.nonzero(onset)):
+        srf = environment.surfaces[nodes.node_surface[k, nodes.owner[p]]]
+        slot = rows["slot"][k, p]
         equal(slot[0])
         lbg[slot[1]], ubg[slot[1]] = -srf.half_length_u, srf.half_length_u
         lbg[slot[2]], ubg[slot[2]] = -srf.half_length_v, srf.half_length_v
-        equal(rows["touchdown"][k, i])  # no impact: the point arrives at rest
+        equal(rows["touchdown"][k, p, held[p]])  # no impact: the point arrives at rest
     # ... and leaves at rest: held at the nodes only, a point that lifts off with some speed slides out
     # and back within the stance's last interval (measured: 1.1 cm on a handrail walk). The last node
     # is at rest by its velocity bounds already.
-    lift_off = nodes.lift_off
-    for k, i in zip(*np.nonzero(lift_off)):
-        equal(rows["touchdown"][k, i])
+    for k, p in zip(*np.nonzero(nodes.per_point(nodes.lift_off))):
+        equal(rows["touchdown"][k, p, held[p]])
     touching_node = nodes.node_surface[:, :, None] == np.arange(n_s)  # (K+1, E, S)
     # A solid's rounded distance reads clear a fraction of a millimetre inside it: keep bodies that far out.
     clear_of = np.array([solid_clearance_overestimate([s.half_length_u, s.half_length_v, 0.5 * s.thickness])
@@ -575,15 +588,17 @@ def _drop_rows_implied_by_final_posture(environment: Environment, nodes: Candida
     interval's stick rows. An inconsistent goal keeps all rows (the candidate is then infeasible)."""
     last = len(nodes.times) - 1
     final_points = nodes.final_points
-    for i in np.nonzero(nodes.in_contact[last])[0]:
+    for p, i in enumerate(nodes.owner):
+        if not nodes.in_contact[last, i]:
+            continue
         onset = int(np.nonzero(nodes.onset[:, i])[0].max())
         if onset == 0:
-            if np.linalg.norm(final_points[i] - nodes.initial_points[i]) <= POSTURE_TOLERANCE:
-                lbg[rows["stick"][last - 1, i]], ubg[rows["stick"][last - 1, i]] = -INF, INF
+            if np.linalg.norm(final_points[p] - nodes.initial_points[p]) <= POSTURE_TOLERANCE:
+                lbg[rows["stick"][last - 1, p]], ubg[rows["stick"][last - 1, p]] = -INF, INF
             continue
         srf = environment.surfaces[nodes.node_surface[last, i]]
-        if abs(srf.local_coordinates(final_points[i])[2]) <= POSTURE_TOLERANCE:
-            lbg[rows["slot"][onset, i, 0]], ubg[rows["slot"][onset, i, 0]] = -INF, INF
+        if abs(srf.local_coordinates(final_points[p])[2]) <= POSTURE_TOLERANCE:
+            lbg[rows["slot"][onset, p, 0]], ubg[rows["slot"][onset, p, 0]] = -INF, INF
 
 
 def surface_values(surface: Surface) -> np.ndarray:
@@ -604,8 +619,8 @@ def parameters(environment: Environment, settings: TrajOptSettings, layout: Layo
     p[layout.p_dt] = nodes.dt
     slot_values = np.array([_slot_values(environment, s) for s in range(len(environment.surfaces))])
     # inactive slots get a valid, unused geometry (surface 0)
-    p[layout.p_slot] = slot_values[np.maximum(nodes.node_surface, 0)]
-    p[layout.p_slot[..., 13]] = nodes.in_contact
+    p[layout.p_slot] = slot_values[np.maximum(nodes.per_point(nodes.node_surface), 0)]
+    p[layout.p_slot[..., 13]] = nodes.per_point(nodes.in_contact)
     surface_rows = np.array([surface_values(s) for s in environment.surfaces])
     padding = np.tile(surface_rows[:1], (shape.n_surfaces - len(surface_rows), 1))
     p[layout.p_surface] = np.vstack([surface_rows, padding])
@@ -727,7 +742,8 @@ def initial_guess(environment: Environment, layout: Layout, base_par: BaseParame
         share = {i: min(capacity[i] / (weight * length[i]), FULL_SHARE_CAPACITY) for i in lifting}
         total = sum(share.values())
         for i, force in lifting.items():
-            x0[layout.force[k, i]] = force * (share[i] / total if total > 0 else 1.0 / len(lifting))
+            points = np.nonzero(nodes.owner == i)[0]  # a line contact's two points share its force
+            x0[layout.force[k, points]] = force * (share[i] / total if total > 0 else 1.0 / len(lifting)) / len(points)
     return x0
 
 
@@ -769,7 +785,8 @@ def extract_trajectory(robot: RobotModel, environment: Environment, schedule: Co
                       forces=x[layout.force] * weight, tau=tau, contact=nodes.in_contact,
                       surface=nodes.node_surface, joint_names=list(robot.joint_names),
                       end_effectors=robot.ee_names, surface_names=[s.name for s in environment.surfaces],
-                      schedule=tuple(schedule), control_interpolation="first_order_hold")
+                      schedule=tuple(schedule), control_interpolation="first_order_hold",
+                      force_frames=robot.point_frames, force_owner=robot.point_owner.tolist())
 
 
 def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSchedule,

@@ -14,29 +14,32 @@ parameter, so the NLP's shape is only its number of intervals: how a candidate's
 solver.
 
 Per node ``k`` the variables are the state ``x_k`` (base, joints, velocity) and the controls
-``u_k`` (acceleration, one 3D force per end-effector in units of the robot's weight), ordered
+``u_k`` (acceleration, one 3D force per contact point in units of the robot's weight: one point per
+point contact, two per line contact, ``robot.ContactPoint``), ordered
 ``x_0, u_0, x_1, u_1, ..., x_K, u_K``; interval ``k`` sees the contiguous slice ``z_k = (x_k, u_k,
 x_{k+1}, u_{k+1})`` and the last node is ``(x_K, u_K)``.
 
 Every constraint family is declared once in ``FAMILIES`` (name, where its rows live, how many rows per
-end-effector / body / surface, what they mean); the NLP assembly, the candidate's bounds
+contact point / body / surface, what they mean); the NLP assembly, the candidate's bounds
 (``trajopt.py``), the violation count and the figures all index rows through it. Rows a candidate does
 not use get infinite bounds. Families:
 
 - ``integration`` (interval): the rule above;
 - ``base_wrench``, ``effort`` (node): inverse dynamics, floating-base rows = 0, joint rows within limits;
-- ``cone`` (node, per end-effector): normal force >= 0 and the 4-sided friction pyramid of its surface;
-- ``slot`` (node, per end-effector): height above the contact plane and in-patch coordinates;
-- ``touchdown`` (node, per end-effector): world velocity of the contact point (zero where a contact
+- ``cone`` (node, per contact point): normal force >= 0 and the 4-sided friction pyramid of its surface;
+- ``slot`` (node, per contact point): height above the contact plane and in-patch coordinates;
+- ``touchdown`` (node, per contact point): velocity of the contact point (zero where a contact
   begins, so no impact, and where it ends, so the point does not slide within the last interval);
-- ``stick`` (interval, per end-effector): displacement of the contact point over the interval;
+- ``stick`` (interval, per contact point): displacement of the contact point over the interval.
+  Both in world axes for a contact's first point; for a line's second point in its frame's axes, the
+  component along the line last (implied by the first point: a candidate leaves it unbounded);
 - ``base_wrench_mid``, ``velocity_mid`` (interval): the floating-base rows of inverse dynamics (the
   squared norm of the force and each moment component held within a small band,
   ``TrajOptSettings.midpoint_wrench_band``), and the joint velocities against
   their limits, at the interval midpoint (state, acceleration and forces of the hold there): dynamics
   held at the nodes alone miss by about 0.1 m g in between;
 - ``clearance`` (node) and ``clearance_mid`` (interval midpoint), per body and surface: distance of a
-  body (end-effector point, radius 0, or collision sphere) from a surface minus its radius; a solid
+  body (contact point, radius 0, or collision sphere) from a surface minus its radius; a solid
   surface (thickness > 0) is a box and the distance is its (smoothed) signed distance, a thin one is its
   plane;
 - ``goal_position``, ``goal_rotation`` (last node).
@@ -155,7 +158,7 @@ PARAMETERIZATIONS: dict[str, BaseParameterization] = {p.name: p for p in (Tangen
 @dataclass(frozen=True)
 class ConstraintFamily:
     """Rows of one kind: ``where`` is "interval", "node" or "last"; per-item shape in units of
-    ("ee", "body", "surface") or a fixed count; ``meaning`` is what a violated row says."""
+    ("point", "body", "surface", "joints") or a fixed count; ``meaning`` is what a violated row says."""
     name: str
     where: str
     shape: tuple[str | int, ...]
@@ -166,11 +169,11 @@ FAMILIES: tuple[ConstraintFamily, ...] = (
     ConstraintFamily("integration", "interval", ("integration",), "motion between nodes"),
     ConstraintFamily("base_wrench", "node", (6,), "floating-base dynamics"),
     ConstraintFamily("effort", "node", ("joints",), "joint effort limits"),
-    ConstraintFamily("cone", "node", ("ee", 5), "friction pyramid / unilateral force"),
-    ConstraintFamily("slot", "node", ("ee", 3), "contact point on its surface patch"),
-    ConstraintFamily("touchdown", "node", ("ee", 3), "contact point at rest when contact begins and ends"),
+    ConstraintFamily("cone", "node", ("point", 5), "friction pyramid / unilateral force"),
+    ConstraintFamily("slot", "node", ("point", 3), "contact point on its surface patch"),
+    ConstraintFamily("touchdown", "node", ("point", 3), "contact point at rest when contact begins and ends"),
     ConstraintFamily("clearance", "node", ("body", "surface"), "body outside solids / above surfaces"),
-    ConstraintFamily("stick", "interval", ("ee", 3), "stance contact point does not slide"),
+    ConstraintFamily("stick", "interval", ("point", 3), "stance contact point does not slide"),
     ConstraintFamily("clearance_mid", "interval", ("body", "surface"), "clearance at interval midpoints"),
     ConstraintFamily("base_wrench_mid", "interval", (4,),
                      "floating-base dynamics at interval midpoints (squared force norm, moment)"),
@@ -241,7 +244,7 @@ class Sizes:
     nb: int
     nj: int
     nv: int
-    n_ee: int
+    n_points: int  # contact points (each carries one 3D force)
     n_bodies: int
     n_s: int
 
@@ -251,24 +254,24 @@ class Sizes:
 
     @property
     def nu(self) -> int:
-        return self.nv + 3 * self.n_ee
+        return self.nv + 3 * self.n_points
 
     @property
     def node_width(self) -> int:
         return self.nx + self.nu
 
     def rows_of(self, family: ConstraintFamily) -> tuple[int, ...]:
-        units = {"ee": self.n_ee, "body": self.n_bodies, "surface": self.n_s, "joints": self.nj,
+        units = {"point": self.n_points, "body": self.n_bodies, "surface": self.n_s, "joints": self.nj,
                  "integration": self.nb + self.nj + self.nv}
         return tuple(units[d] if isinstance(d, str) else d for d in family.shape)
 
     @property
     def n_stage_params(self) -> int:
-        return 1 + N_SLOT * self.n_ee + N_SURFACE * self.n_s + self.nj + N_WEIGHTS
+        return 1 + N_SLOT * self.n_points + N_SURFACE * self.n_s + self.nj + N_WEIGHTS
 
     @property
     def n_terminal_params(self) -> int:
-        return N_SLOT * self.n_ee + N_SURFACE * self.n_s + 12
+        return N_SLOT * self.n_points + N_SURFACE * self.n_s + 12
 
 
 @dataclass
@@ -284,10 +287,10 @@ class Layout:
     joints: np.ndarray      # (K+1, nj)
     velocity: np.ndarray    # (K+1, nv)
     acceleration: np.ndarray  # (K+1, nv)
-    force: np.ndarray       # (K+1, E, 3)
+    force: np.ndarray       # (K+1, P, 3) per contact point
     rows: dict[str, np.ndarray]
     p_dt: np.ndarray          # (K,) step of each interval
-    p_slot: np.ndarray        # (K+1, E, 14)
+    p_slot: np.ndarray        # (K+1, P, 14) per contact point (its end-effector's surface)
     p_surface: np.ndarray     # (S, 13)
     p_goal: np.ndarray        # (12,) position 3 + rotation 9 (column-major)
     p_reference_joints: np.ndarray  # (nj,)
@@ -309,7 +312,7 @@ class _Counter:
 
 def sizes_for(robot: RobotModel, shape: ProblemShape) -> Sizes:
     return Sizes(PARAMETERIZATIONS[shape.parameterization].size, robot.n_joints, robot.model.nv,
-                 len(robot.end_effectors), len(robot.end_effectors) + len(robot.collision_spheres),
+                 len(robot.contact_points), len(robot.contact_points) + len(robot.collision_spheres),
                  shape.n_surfaces)
 
 
@@ -321,29 +324,42 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     """``stage(z, ps) -> (f, g, force_mid)`` for one interval and ``terminal(y_K, pt) -> g`` for the last node,
     rows in the order of ``FAMILIES``."""
     s = sizes
-    frames = robot.contact_frames + [sphere.frame for sphere in robot.collision_spheres]
-    dynamics = WholeBodyDynamics(robot.model, robot.contact_frames)
+    frames = robot.point_frames + [sphere.frame for sphere in robot.collision_spheres]
+    along = [p.along for p in robot.contact_points]
+    dynamics = WholeBodyDynamics(robot.model, robot.point_frames)
     bodies = WholeBodyDynamics(robot.model, frames)
     rnea = dynamics.rnea_function()
     body_poses = bodies.contact_poses_function()
     contact_velocities = dynamics.contact_velocities_function()
-    offsets = [np.zeros(3)] * s.n_ee + [np.asarray(sp.offset, float) for sp in robot.collision_spheres]
-    radii = [0.0] * s.n_ee + [sp.radius for sp in robot.collision_spheres]
+    offsets = [np.zeros(3)] * s.n_points + [np.asarray(sp.offset, float) for sp in robot.collision_spheres]
+    radii = [0.0] * s.n_points + [sp.radius for sp in robot.collision_spheres]
     weight = robot.mass * robot.gravity
     effort = np.where(np.isfinite(robot.effort_limit[6:]), robot.effort_limit[6:], 1.0)
     joint_speed = np.where(np.isfinite(robot.v_limit[6:]), robot.v_limit[6:], 1.0)
 
     def split_node(y: ca.SX) -> tuple[ca.SX, ...]:
-        """base, joints, velocity, acceleration, forces (3 x E)."""
+        """base, joints, velocity, acceleration, forces (3 x P)."""
         o1, o2, o3 = s.nb, s.nb + s.nj, s.nx
         return (y[0:o1], y[o1:o2], y[o2:o3], y[o3:o3 + s.nv],
-                ca.reshape(y[o3 + s.nv:s.node_width], 3, s.n_ee))
+                ca.reshape(y[o3 + s.nv:s.node_width], 3, s.n_points))
 
-    def body_points(base: ca.SX, joints: ca.SX) -> list[ca.SX]:
+    def body_poses_of(base: ca.SX, joints: ca.SX) -> tuple[list[ca.SX], list[ca.SX]]:
+        """Body points (contact points, sphere centres) and the contact points' frame rotations."""
         rotation, translation = base_par.pose(base)
         positions, rotations = body_poses(rotation, translation, joints)
-        return [positions[:, b] + ca.mtimes(rotations[:, 3 * b:3 * b + 3], ca.DM(offsets[b]))
-                if np.any(offsets[b]) else positions[:, b] for b in range(s.n_bodies)]
+        points = [positions[:, b] + ca.mtimes(rotations[:, 3 * b:3 * b + 3], ca.DM(offsets[b]))
+                  if np.any(offsets[b]) else positions[:, b] for b in range(s.n_bodies)]
+        return points, [rotations[:, 3 * i:3 * i + 3] for i in range(s.n_points)]
+
+    def body_points(base: ca.SX, joints: ca.SX) -> list[ca.SX]:
+        return body_poses_of(base, joints)[0]
+
+    def held_components(i: int, vector: ca.SX, rotation: ca.SX) -> ca.SX:
+        """World components of a contact point's motion; a line's second point: across the line first."""
+        if along[i] < 0:
+            return vector
+        across = [a for a in range(3) if a != along[i]]
+        return ca.mtimes(rotation[:, across + [along[i]]].T, vector)
 
     def clearance(points: list[ca.SX], surfaces: ca.SX) -> ca.SX:
         return ca.vertcat(*[surface_clearance(points[b], radii[b], surfaces[:, k])
@@ -353,20 +369,22 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
         base, joints, vel, acc, force = split_node(y)
         rotation, translation = base_par.pose(base)
         tau = rnea(rotation, translation, joints, vel, acc, force * weight)
-        points = body_points(base, joints)
+        points, point_rotations = body_poses_of(base, joints)
         cone, slot = [], []
-        for i in range(s.n_ee):
+        for i in range(s.n_points):
             cone += friction_pyramid(force[:, i], slots[3:6, i], slots[6:9, i], slots[9:12, i], slots[12, i])
             d = points[i] - slots[0:3, i]
             slot += [ca.dot(slots[3:6, i], d), ca.dot(slots[6:9, i], d), ca.dot(slots[9:12, i], d)]
         point_velocities = contact_velocities(rotation, translation, joints, vel)
         rows = {"base_wrench": tau[0:6] / weight, "effort": tau[6:] / effort, "cone": ca.vertcat(*cone),
-                "slot": ca.vertcat(*slot), "touchdown": ca.vec(point_velocities),
+                "slot": ca.vertcat(*slot),
+                "touchdown": ca.vertcat(*[held_components(i, point_velocities[:, i], point_rotations[i])
+                                          for i in range(s.n_points)]),
                 "clearance": clearance(points, surfaces)}
         # Stance points are held at the nodes; what remains free is a velocity that flips sign from node
         # to node (the point leaves and comes back within each interval): damped by this cost.
-        stance_speed = sum(slots[13, i] * ca.sumsqr(point_velocities[:, i]) for i in range(s.n_ee))
-        return rows, points, stance_speed
+        stance_speed = sum(slots[13, i] * ca.sumsqr(point_velocities[:, i]) for i in range(s.n_points))
+        return rows, (points, point_rotations), stance_speed
 
     w = s.node_width
     z = ca.SX.sym("z", 2 * w)
@@ -376,18 +394,19 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     base_n, joints_n, vel_n, acc_n, force_n = split_node(y1)
     o = 0
     h = ps[o]; o += 1
-    slot = ca.reshape(ps[o:o + N_SLOT * s.n_ee], N_SLOT, s.n_ee); o += N_SLOT * s.n_ee
+    slot = ca.reshape(ps[o:o + N_SLOT * s.n_points], N_SLOT, s.n_points); o += N_SLOT * s.n_points
     surfaces = ca.reshape(ps[o:o + N_SURFACE * s.n_s], N_SURFACE, s.n_s); o += N_SURFACE * s.n_s
     q_ref = ps[o:o + s.nj]; o += s.nj
     weights = ps[o:o + N_WEIGHTS]
 
     increment = h * vel + h * h * (acc / 3 + acc_n / 6)
     half_increment = h / 2 * vel + h * h * (5 * acc / 48 + acc_n / 48)  # q(t_k + h/2) under the same hold
-    rows, points, stance_speed = node_rows(y0, slot, surfaces)
+    rows, (points, point_rotations), stance_speed = node_rows(y0, slot, surfaces)
     points_n = body_points(base_n, joints_n)
     rows["integration"] = ca.vertcat(base_par.integration_residual(base, base_n, increment[0:6]),
                                      joints_n - joints - increment[6:], vel_n - vel - h * (acc + acc_n) / 2)
-    rows["stick"] = ca.vertcat(*[points_n[i] - points[i] for i in range(s.n_ee)])
+    rows["stick"] = ca.vertcat(*[held_components(i, points_n[i] - points[i], point_rotations[i])
+                                 for i in range(s.n_points)])
     base_mid, joints_mid = base_par.integrate(base, half_increment[0:6]), joints + half_increment[6:]
     rows["clearance_mid"] = clearance(body_points(base_mid, joints_mid), surfaces)
     vel_mid = vel + h * (3 * acc + acc_n) / 8
@@ -418,8 +437,8 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
 
     y_last = ca.SX.sym("yK", w)
     pt = ca.SX.sym("pt", s.n_terminal_params)
-    slot_n = ca.reshape(pt[0:N_SLOT * s.n_ee], N_SLOT, s.n_ee)
-    o = N_SLOT * s.n_ee
+    slot_n = ca.reshape(pt[0:N_SLOT * s.n_points], N_SLOT, s.n_points)
+    o = N_SLOT * s.n_points
     surfaces_n = ca.reshape(pt[o:o + N_SURFACE * s.n_s], N_SURFACE, s.n_s); o += N_SURFACE * s.n_s
     goal = pt[o:o + 12]
     last_rows, _, _ = node_rows(y_last, slot_n, surfaces_n)
@@ -564,7 +583,8 @@ def formulation_key(robot: RobotModel, s: Sizes, base_par: BaseParameterization)
         digest.update(Path(__file__).with_name(name).read_bytes())
     digest.update(pickle.dumps(robot.model))
     spheres = [(c.frame, tuple(c.offset), c.radius) for c in robot.collision_spheres]
-    digest.update(repr((robot.contact_frames, spheres, s, base_par.name, ca.__version__)).encode())
+    points = [(p.frame, p.along) for p in robot.contact_points]
+    digest.update(repr((points, spheres, s, base_par.name, ca.__version__)).encode())
     return digest.hexdigest()
 
 
@@ -591,7 +611,7 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, cache: DerivativeCache | N
     joints = node_off[:, None] + s.nb + np.arange(s.nj)
     velocity = node_off[:, None] + s.nb + s.nj + np.arange(s.nv)
     acceleration = node_off[:, None] + s.nx + np.arange(s.nv)
-    force = (node_off[:, None] + s.nx + s.nv + np.arange(3 * s.n_ee)).reshape(n_int + 1, s.n_ee, 3)
+    force = (node_off[:, None] + s.nx + s.nv + np.arange(3 * s.n_points)).reshape(n_int + 1, s.n_points, 3)
     n_x = w * (n_int + 1)
 
     rows, per_stage, n_g = _row_layout(s, n_int)
@@ -599,7 +619,7 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, cache: DerivativeCache | N
     g_off = per_stage * np.arange(n_int)[:, None]
 
     pc = _Counter()
-    p_dt, p_slot, p_surface = pc.take(n_int), pc.take(n_int + 1, s.n_ee, N_SLOT), pc.take(s.n_s, N_SURFACE)
+    p_dt, p_slot, p_surface = pc.take(n_int), pc.take(n_int + 1, s.n_points, N_SLOT), pc.take(s.n_s, N_SURFACE)
     p_goal, p_ref, p_w = pc.take(12), pc.take(s.nj), pc.take(N_WEIGHTS)
 
     z_index = node_off[:n_int, None] + np.arange(2 * w)

@@ -75,8 +75,10 @@ def physics_check(robot: RobotModel, environment: Environment, trajectory: Traje
     """
     model = robot.model
     data = model.createData()
-    frame_ids = [model.getFrameId(f) for f in robot.contact_frames]
-    names = robot.ee_names
+    frame_ids = [model.getFrameId(f) for f in trajectory.frames_of_forces(robot.contact_frames)]
+    owner = trajectory.owner()
+    names = [robot.ee_names[i] for i in owner]  # of each contact point
+    contact, surface = trajectory.point_contact()
     n_nodes = len(trajectory.times)
     limited = np.isfinite(robot.effort_limit[6:])
     effort_limit = robot.effort_limit[6:][limited]
@@ -98,8 +100,8 @@ def physics_check(robot: RobotModel, environment: Environment, trajectory: Traje
         if effort_limit.size:
             effort_ratio = max(effort_ratio, float(np.max(np.abs(tau[6:][limited]) / effort_limit)))
         for i in range(len(names)):
-            if trajectory.contact[k, i]:
-                srf = environment.surfaces[trajectory.surface[k, i]]
+            if contact[k, i]:
+                srf = environment.surfaces[surface[k, i]]
                 friction = max(friction, _pyramid_violation(srf.normal, srf.axis_u, srf.axis_v, srf.friction,
                                                             trajectory.forces[k, i]))
     integration = max((integration_residual(model, trajectory, k) for k in range(n_nodes - 1)), default=0.0)
@@ -108,10 +110,10 @@ def physics_check(robot: RobotModel, environment: Environment, trajectory: Traje
     for i in range(len(names)):
         start = None  # position where the current stance on one surface began
         for k in range(n_nodes):
-            if not trajectory.contact[k, i]:
+            if not contact[k, i]:
                 start = None
                 continue
-            if start is None or trajectory.surface[k, i] != trajectory.surface[k - 1, i]:
+            if start is None or surface[k, i] != surface[k - 1, i]:
                 start = points[k, i]
             drift = max(drift, float(np.linalg.norm(points[k, i] - start)))
 
@@ -120,7 +122,7 @@ def physics_check(robot: RobotModel, environment: Environment, trajectory: Traje
         # solids against every contact point, thin surfaces against the points allowed on them; a point
         # is not checked against the surface it is in contact with (its stance is the drift above)
         checked = np.array([srf.is_solid or srf.allows(n) for n in names])[None] & ~(
-            trajectory.contact & (trajectory.surface == s))
+            contact & (surface == s))
         depth = np.where(checked, -srf.signed_distance(points), 0.0)
         penetration = max(penetration, float(depth.max(initial=0.0)))
 

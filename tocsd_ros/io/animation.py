@@ -51,6 +51,7 @@ def animation_data(trajectory: Trajectory, environment: Environment, robot: Robo
     short = ee_abbreviations(trajectory.end_effectors)
     frames = [model.getFrameId(f) for f in robot.contact_frames]
     data = model.createData()
+    totals = trajectory.ee_forces()
     poses, segments, forces, contacts = [], [], [], []
     for t, q in zip(times, configurations):
         pin.framesForwardKinematics(model, data, q)
@@ -66,7 +67,7 @@ def animation_data(trajectory: Trajectory, environment: Environment, robot: Robo
         arrows = []
         for e in range(len(trajectory.end_effectors)):
             if trajectory.contact[k, e]:
-                arrows += [*data.oMf[frames[e]].translation, *(trajectory.forces[k, e] * ARROW_M_PER_N), e]
+                arrows += [*data.oMf[frames[e]].translation, *(totals[k, e] * ARROW_M_PER_N), e]
         forces.append(_round(arrows))
         contacts.append(" ".join(short[n] for e, n in enumerate(trajectory.end_effectors)
                                  if trajectory.contact[k, e]) or "flight")

@@ -145,18 +145,18 @@ def _surface_for(environment: Environment, trajectory: Trajectory, index: int) -
 
 
 def friction_margins(trajectory: Trajectory, environment: Environment) -> np.ndarray:
-    """(rows of forces, E) margin of each force inside the TO's friction pyramid, in newtons: the
-    smallest of f_n and mu f_n - |f_u|, mu f_n - |f_v| (NaN when free)."""
-    n_rows, E = trajectory.forces.shape[:2]
-    out = np.full((n_rows, E), np.nan)
+    """(rows of forces, E) margin of each end-effector's forces inside the TO's friction pyramid, in
+    newtons: the smallest of f_n and mu f_n - |f_u|, mu f_n - |f_v| over its contact points (NaN when free)."""
+    n_rows = trajectory.forces.shape[0]
+    out = np.full((n_rows, len(trajectory.end_effectors)), np.nan)
     for k in range(n_rows):
-        for e in range(E):
+        for point, e in enumerate(trajectory.owner()):
             surface = _surface_for(environment, trajectory, int(trajectory.surface[k, e]))
             if surface is None:
                 continue
-            rows = friction_pyramid(trajectory.forces[k, e], surface.normal, surface.axis_u, surface.axis_v,
+            rows = friction_pyramid(trajectory.forces[k, point], surface.normal, surface.axis_u, surface.axis_v,
                                     surface.friction)
-            out[k, e] = min(float(rows[0]), *(-float(r) for r in rows[1:]))
+            out[k, e] = np.fmin(out[k, e], min(float(rows[0]), *(-float(r) for r in rows[1:])))
     return out
 
 
@@ -170,7 +170,7 @@ def _control_curve(trajectory: Trajectory, values: np.ndarray) -> tuple[np.ndarr
 def plot_forces(trajectory: Trajectory, environment: Environment, path: Path) -> Path:
     names = trajectory.end_effectors
     colors = ee_colors(names)
-    norms = np.linalg.norm(trajectory.forces, axis=2)
+    norms = np.linalg.norm(trajectory.ee_forces(), axis=2)
     margins = friction_margins(trajectory, environment)
     fig, (ax_f, ax_m) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for e, name in enumerate(names):
@@ -366,14 +366,15 @@ def _scenes(trajectory: Trajectory, environment: Environment, robot: RobotModel,
     frames = [robot.model.getFrameId(f) for f in robot.contact_frames]
     data = robot.model.createData()
     reach = motion_points(trajectory, robot)
+    totals = trajectory.ee_forces()
     scenes = []
     for t, q in zip(instants, configurations):
         triangles, tri_colors = posed_triangles(robot, meshes, q)
         pin.framesForwardKinematics(robot.model, data, q)
         k = int(np.clip(np.searchsorted(trajectory.times, t, side="right") - 1, 0, len(trajectory.forces) - 1))
-        arrows = [(data.oMf[frames[e]].translation.copy(), trajectory.forces[k, e], colors[name])
+        arrows = [(data.oMf[frames[e]].translation.copy(), totals[k, e], colors[name])
                   for e, name in enumerate(trajectory.end_effectors)
-                  if trajectory.contact[k, e] and np.linalg.norm(trajectory.forces[k, e]) > 1.0]
+                  if trajectory.contact[k, e] and np.linalg.norm(totals[k, e]) > 1.0]
         scenes.append(Scene(triangles, tri_colors, [], arrows))
     for i, s in enumerate(environment.surfaces):
         top, slab = surface_quads(s, reach, slab=False), surface_quads(s, reach)

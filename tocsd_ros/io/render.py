@@ -36,6 +36,7 @@ def save_trajectory_files(trajectory: Trajectory, environment: Environment, npz_
             "surface_names": list(trajectory.surface_names),
             "schedule": schedule_to_dicts(trajectory.schedule),
             "control_interpolation": trajectory.control_interpolation,
+            "force_frames": list(trajectory.force_frames), "force_owner": list(trajectory.force_owner),
             "environment": environment_to_dict(environment)}
     json_path = npz_path.with_suffix(".json")
     json_path.write_text(json.dumps(meta, indent=1))
@@ -54,7 +55,8 @@ def load_trajectory_files(npz_path: Path) -> tuple[Trajectory, Environment]:
     environment = environment_from_dict(meta["environment"])
     trajectory = Trajectory(**arrays, joint_names=meta["joint_names"], end_effectors=ee,
                             surface_names=meta["surface_names"], schedule=schedule,
-                            control_interpolation=meta.get("control_interpolation", "zero_order_hold"))
+                            control_interpolation=meta.get("control_interpolation", "zero_order_hold"),
+                            force_frames=meta.get("force_frames", []), force_owner=meta.get("force_owner", []))
     return trajectory, environment
 
 
