@@ -30,7 +30,7 @@ def test_talos_loads_from_its_description(talos) -> None:
 
 def test_unknown_robot_lists_the_known_ones() -> None:
     with pytest.raises(PlanningError,
-                       match=r"unknown robot 'atlas'; known robots: \['g1', 'go2', 'solo12', 'talos'\]") as err:
+                       match=r"unknown robot 'atlas'; known robots: \['g1', 'go2', 'solo12', 'talos', 'talos_line_feet'\]") as err:
         load_robot("atlas")
     assert err.value.code is ErrorCode.UNKNOWN_ROBOT
 
