@@ -27,6 +27,15 @@ QUATERNION = TrajOptSettings(parameterization="quaternion", compile_derivatives=
 INTERPRETED_TANGENT = TrajOptSettings(parameterization="tangent", compile_derivatives=False)
 
 
+@pytest.fixture(scope="module", autouse=True)
+def keep_built_problems():
+    """This module's tests come back to shapes built earlier (solver reuse, warm starts): keep them all."""
+    kept = trajopt.BUILT_PROBLEMS_KEPT
+    trajopt.BUILT_PROBLEMS_KEPT = 16
+    yield
+    trajopt.BUILT_PROBLEMS_KEPT = kept
+
+
 @pytest.fixture(scope="module")
 def robot() -> RobotModel:
     return load_robot("talos")
@@ -458,3 +467,26 @@ def test_assign_surfaces_climbs_onto_a_step_and_ends_where_the_goal_is() -> None
         assert step.signed_distance(targets[j, i] + 0.01 * up) >= 0.0
         assert targets[j, i, 2] == pytest.approx(0.1 if on_step else 0.0)
     assert [names[s] for s in assignment[-1]] == ["step"] * 4
+
+
+def test_a_process_keeps_only_its_most_recent_solvers(robot: RobotModel, flat, monkeypatch) -> None:
+    """A worker serving other tasks drops its least recently used built solver, and its memory with it.
+    Last in this module: it drops the solvers the tests above built."""
+    monkeypatch.setattr(trajopt, "BUILT_PROBLEMS_KEPT", 1)
+    ee = robot.ee_names
+    both = ["left_foot", "right_foot"]
+    short = (make_phase(both, 0.3, ee), make_phase(both, 0.3, ee))
+    longer = short + (make_phase(both, 0.3, ee),)
+
+    def solve(schedule) -> TrajOptResult:
+        return trajopt.solve_schedule(flat, TaskGoal((0.0, 0.0, 0.0), True), schedule, TANGENT, max_iterations=3,
+                                      stop_when_feasible=False)
+
+    first = solve(short)
+    assert solve(short).stats.build_time_s == 0.0  # the same shape: reused
+    assert solve(longer).stats.nodes > first.stats.nodes
+    assert len(trajopt._CACHE) == 1
+    again = solve(short)  # dropped for the longer one: built anew, the same problem
+    assert again.stats.build_time_s > 0.0
+    assert again.stats.variables == first.stats.variables
+    np.testing.assert_allclose(again.trajectory.q, first.trajectory.q, atol=1e-9)

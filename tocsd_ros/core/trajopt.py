@@ -39,6 +39,7 @@ import math
 import os
 import statistics
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -203,7 +204,12 @@ def solver_options(settings: TrajOptSettings) -> dict:
             "mu_strategy": settings.mu_strategy, "mu_init": settings.mu_init}
 
 
-_CACHE: dict[tuple, BuiltProblem] = {}
+# Built solvers a process keeps, least recently used dropped first. A plan's candidates share one shape,
+# but a long-lived worker serving other tasks (robots, phase counts, surface counts) would otherwise keep
+# every solver it ever built with its workspace (Talos walks of 3, 5, 7, 9, 3 phases in one process: peak
+# 726 MB keeping all, 412 MB keeping one). Rebuilding from compiled derivatives takes 1-2 s for Talos.
+BUILT_PROBLEMS_KEPT = 1
+_CACHE: OrderedDict[tuple, BuiltProblem] = OrderedDict()
 
 
 def _cache_key(shape: ProblemShape, settings: TrajOptSettings) -> tuple:
@@ -211,11 +217,15 @@ def _cache_key(shape: ProblemShape, settings: TrajOptSettings) -> tuple:
 
 
 def get_problem(robot: RobotModel, shape: ProblemShape, settings: TrajOptSettings) -> BuiltProblem:
-    """The built solver for this shape and these solver options, built on first use in this process."""
+    """The built solver for this shape and these solver options, built on first use in this process (the
+    ``BUILT_PROBLEMS_KEPT`` most recently used stay built)."""
     key = _cache_key(shape, settings)
     cached = _CACHE.get(key)
     if cached is not None:
+        _CACHE.move_to_end(key)
         return cached
+    while len(_CACHE) >= BUILT_PROBLEMS_KEPT:
+        _CACHE.popitem(last=False)
     start = time.perf_counter()
     nlp, derivatives, layout = build_nlp(robot, shape, cached_derivatives if settings.compile_derivatives else None)
     monitor = IterateMonitor(layout.n_x, layout.n_g, layout.n_p)
