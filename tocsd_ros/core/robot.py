@@ -136,21 +136,25 @@ def known_robots() -> list[str]:
     return sorted(p.stem for p in (config_dir() / "robots").glob("*.yaml"))
 
 
-@functools.lru_cache(maxsize=16)
-def robot_description(name: str) -> dict:
-    """The parsed ``config/robots/<name>.yaml`` (no model loaded); UNKNOWN_ROBOT lists the known ones."""
+def _parsed_file(name: str) -> dict:
     path = config_dir() / "robots" / f"{name}.yaml"
     if not name or not path.is_file():
         raise PlanningError(ErrorCode.UNKNOWN_ROBOT, f"unknown robot {name!r}; known robots: {known_robots()}")
-    spec = yaml.safe_load(path.read_text())
+    return yaml.safe_load(path.read_text())
+
+
+@functools.lru_cache(maxsize=16)
+def robot_description(name: str) -> dict:
+    """The parsed ``config/robots/<name>.yaml`` (no model loaded); UNKNOWN_ROBOT lists the known ones."""
+    spec = _parsed_file(name)
     base = spec.pop("extends", None)
     if base is None:
         return spec
     # A variant of another description: its top-level keys replace the base's (e.g. other end-effectors).
     if base == name or not isinstance(base, str) or base not in known_robots():
         raise _bad(name, f"extends = {base!r}: must name another known robot, one of {known_robots()}")
-    parent = robot_description(base)
-    if "extends" in yaml.safe_load((config_dir() / "robots" / f"{base}.yaml").read_text()):
+    parent = _parsed_file(base)
+    if "extends" in parent:
         raise _bad(name, f"extends {base!r}, which extends another robot: one level only")
     return {**parent, **spec}
 

@@ -149,8 +149,9 @@ def friction_margins(trajectory: Trajectory, environment: Environment) -> np.nda
     newtons: the smallest of f_n and mu f_n - |f_u|, mu f_n - |f_v| over its contact points (NaN when free)."""
     n_rows = trajectory.forces.shape[0]
     out = np.full((n_rows, len(trajectory.end_effectors)), np.nan)
+    owner = trajectory.owner()
     for k in range(n_rows):
-        for point, e in enumerate(trajectory.owner()):
+        for point, e in enumerate(owner):
             surface = _surface_for(environment, trajectory, int(trajectory.surface[k, e]))
             if surface is None:
                 continue

@@ -286,14 +286,15 @@ def surface_markers(environment: Environment, stamp_ns: int) -> dict:
     return {"markers": markers}
 
 
-def force_markers(traj: Trajectory, k: int, ee_positions: np.ndarray, stamp_ns: int, lifetime: float) -> dict:
-    """Arrows from each end-effector along its total contact force at point k; deletes for free ones."""
+def force_markers(traj: Trajectory, ee_forces: np.ndarray, k: int, ee_positions: np.ndarray, stamp_ns: int,
+                  lifetime: float) -> dict:
+    """Arrows from each end-effector along its total contact force at point k (``ee_forces``:
+    ``traj.ee_forces()``, taken once per trajectory); deletes for free ones."""
     markers = []
-    totals = traj.ee_forces()
     for i in range(len(traj.end_effectors)):
-        if k < traj.forces.shape[0] and k < traj.contact.shape[0] and bool(traj.contact[k, i]):
+        if k < ee_forces.shape[0] and k < traj.contact.shape[0] and bool(traj.contact[k, i]):
             start = ee_positions[i]
-            end = start + FORCE_ARROW_M_PER_N * totals[k, i]
+            end = start + FORCE_ARROW_M_PER_N * ee_forces[k, i]
             markers.append(_marker("forces", i, 0, stamp_ns, points=[xyz(start), xyz(end)],
                                    scale=xyz((0.02, 0.04, 0.06)), color={"r": 0.9, "g": 0.2, "b": 0.1, "a": 1.0},
                                    lifetime=time_dict(lifetime)))

@@ -73,13 +73,14 @@ class PlanRecorder:
     def _motion_samples(self, traj: Trajectory, start_ns: int) -> None:
         robot = self._robot
         base_frame = m.root_link(robot)
+        ee_forces = traj.ee_forces()
         for k, t in enumerate(traj.times):
             stamp = start_ns + int(round(float(t) * 1e9))
             self._write("joint_states", m.joint_state_dict(traj, k, stamp), stamp)
             self._write("tf", m.tf_dict(traj, k, stamp, base_frame), stamp)
             dt = float(traj.times[k + 1] - t) if k + 1 < len(traj.times) else 0.0
             positions = np.array([p.translation for p in robot.frame_placements(traj.q[k])])
-            self._write("markers", m.force_markers(traj, k, positions, stamp, dt), stamp)
+            self._write("markers", m.force_markers(traj, ee_forces, k, positions, stamp, dt), stamp)
 
     def close(self) -> Path:
         """Finish the file and rename ``.partial`` to ``.mcap`` atomically; returns the final path."""
