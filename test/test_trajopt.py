@@ -164,7 +164,7 @@ def test_candidate_time_limit_follows_this_machines_iteration_time() -> None:
     assert trajopt.stall_time_limit(180.0, 50, 2.0, [0.7, 0.8, 3.0]) == pytest.approx(80.0)  # fast machine
     assert trajopt.stall_time_limit(180.0, 50, 2.0, [1.9, 2.1, 2.0]) == 180.0  # slow machine: the cap
     assert trajopt.stall_time_limit(None, 50, 2.0, [0.8]) is None
-    problem = trajopt.BuiltProblem(layout=None, solver=None, monitor=None, build_time_s=0.0)
+    problem = trajopt.BuiltProblem(layout=None, nlp={}, derivatives={}, options={}, constraints=None, build_time_s=0.0)
     problem.record_iteration_time(3.0, 4)  # too few iterations to time
     problem.record_iteration_time(40.0, 50)
     assert problem.iteration_seconds == [0.8]
@@ -343,6 +343,31 @@ def test_reused_solver(walk_other: TrajOptResult, walk_tangent: TrajOptResult, r
     single = [int(np.sum(t.contact[:, :2].sum(axis=1) == 1)) for t in (a, b)]
     assert single[1] > single[0]
     assert_physical(physics_check(robot, flat, b), robot)
+
+
+def test_rows_without_a_bound_are_left_out_of_the_solver(walk_tangent: TrajOptResult, robot: RobotModel,
+                                                       flat) -> None:
+    """Ipopt gets only the rows the candidate bounds; given all of them it finds the same optimum."""
+    all_rows = trajopt.solve_schedule(flat, TaskGoal(WALK, True), feet_schedule(robot, (0.3, 0.5, 0.3, 0.5, 0.3)),
+                                      dataclasses.replace(TANGENT, drop_unused_rows=False),
+                                      max_iterations=ITERATIONS, stop_when_feasible=False)
+    assert all_rows.stats.build_time_s == 0.0  # the same built problem, another row set
+    assert all_rows.stats.solver_rows == all_rows.stats.constraints
+    # the swing foot's contact rows and the hands' rows are unbounded in this walk
+    assert walk_tangent.stats.solver_rows < 0.8 * walk_tangent.stats.constraints
+    assert all_rows.stats.status == walk_tangent.stats.status == "Solve_Succeeded"
+    np.testing.assert_allclose(walk_tangent.trajectory.q, all_rows.trajectory.q, atol=1e-3)  # m, rad: a flat optimum
+    np.testing.assert_allclose(walk_tangent.trajectory.forces, all_rows.trajectory.forces, atol=0.5)  # N
+    # a row left out has no multiplier, and has none at the all-rows optimum either
+    schedule = walk_tangent.trajectory.schedule
+    shape = trajopt.shape_for(robot, flat, schedule, TANGENT)
+    layout = trajopt.get_problem(robot, shape, TANGENT).layout
+    args = trajopt.setup_candidate(robot, flat, TaskGoal(WALK, True), schedule, TANGENT, layout, shape)["args"]
+    left_out = np.ones(layout.n_g, dtype=bool)
+    left_out[trajopt.solved_rows(args, True)] = False
+    assert left_out.sum() == walk_tangent.stats.constraints - walk_tangent.stats.solver_rows
+    assert not walk_tangent.warm_start["lam_g"][left_out].any()
+    assert np.abs(all_rows.warm_start["lam_g"][left_out]).max() < 1e-6
 
 
 def test_warm_start_converges_faster(walk_other: TrajOptResult, robot: RobotModel, flat) -> None:

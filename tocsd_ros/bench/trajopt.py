@@ -3,7 +3,8 @@ feasible and physical between the nodes, and a chimney schedule that was feasibl
 transcription and is not at today's effort limits (1 306 violated rows after 60 iterations, 2026-12-20;
 README *Known limitations*), kept as the chimney's load of the same size.
 
-Per (scenario, parameterisation, linear solver) the solver is built once (first solve), then the same
+Per (scenario, parameterisation, linear solver, rows Ipopt gets: those the candidate bounds or all) the
+solver is built once (first solve), then the same
 candidate is solved again ``--repeats`` times on the reused solver, cold-started, with the scenario's
 iteration budget; the record holds the build time, the medians of the reused solves, the plan's
 continuous-time check, the process's resident memory after the solves and its high-water mark.
@@ -30,6 +31,8 @@ from ..core.schedule import ContactSchedule, make_phase, phase_from_dict
 from ..core.verify import physics_check
 
 LINEAR_SOLVERS = ("mumps", "spral")
+# Which rows of g Ipopt gets: those the candidate bounds, or all of them (the others unbounded).
+ROW_SETS = ("used", "all")
 
 LF, RF, LH, RH = "left_foot", "right_foot", "left_hand", "right_hand"
 
@@ -59,11 +62,13 @@ def bench_schedule(scenario_name: str, ee_names: Sequence[str]) -> ContactSchedu
             + tuple(phase_from_dict(p, ee_names, fixed=True) for p in scenario.trailing_phases))
 
 
-def bench_record(scenario_name: str, parameterization: str, repeats: int, linear_solver: str = "mumps") -> dict:
+def bench_record(scenario_name: str, parameterization: str, repeats: int, linear_solver: str = "mumps",
+                 rows: str = "used") -> dict:
     scenario = load_scenario(scenario_name)
     robot = load_robot(scenario.robot)
     environment = make_environment(scenario.environment, known_end_effectors=robot.ee_names)
-    settings = dataclasses.replace(scenario.trajopt, parameterization=parameterization, linear_solver=linear_solver)
+    settings = dataclasses.replace(scenario.trajopt, parameterization=parameterization, linear_solver=linear_solver,
+                                   drop_unused_rows=rows == "used")
     schedule = bench_schedule(scenario_name, robot.ee_names)
     # Full solves (no stop at the first feasible iterate): the cost of a candidate that uses its budget.
     first = trajopt.solve_schedule(environment, scenario.goal, schedule, settings, robot_name=scenario.robot,
@@ -77,7 +82,7 @@ def bench_record(scenario_name: str, parameterization: str, repeats: int, linear
     last = reused[-1]
     check = physics_check(robot, environment, last.trajectory)
     return {"scenario": scenario_name, "parameterization": parameterization, "linear_solver": linear_solver,
-            "nodes": last.stats.nodes,
+            "rows": rows, "solver_rows": last.stats.solver_rows, "nodes": last.stats.nodes,
             "variables": last.stats.variables, "constraints": last.stats.constraints,
             "build_time_s": first.stats.build_time_s, "setup_time_s": setup, "solve_time_s": solve,
             "iterations": iterations, "ms_per_iteration": 1e3 * solve / max(iterations, 1),
@@ -99,7 +104,8 @@ def current_rss_mb() -> float:
 
 def _format(r: dict) -> str:
     return (f"{r['scenario']:<10} {r['parameterization']:<10} {r['linear_solver']:<6} nodes {r['nodes']:>4} "
-            f"vars {r['variables']:>6} build {r['build_time_s']:6.1f} s  setup {1e3 * r['setup_time_s']:6.1f} ms  "
+            f"vars {r['variables']:>6} rows {r['solver_rows']:>6}/{r['constraints']:<6} "
+            f"build {r['build_time_s']:6.1f} s  setup {1e3 * r['setup_time_s']:6.1f} ms  "
             f"solve {r['solve_time_s']:6.2f} s  it {r['iterations']:>4g}  {r['ms_per_iteration']:6.1f} ms/it  "
             f"eval {100 * r['function_eval_fraction']:4.1f} %  violations {r['violations']} ({r['status']})  "
             f"slip {100 * r['ct_max_stance_slip']:.2f} cm  base force {r['ct_base_force_residual_max']:.3f} m g  "
@@ -122,6 +128,8 @@ def bench_trajopt(argv: Sequence[str] | None = None) -> int:
                         type=lambda s: _list(s, PARAMETERIZATIONS, "--parameterizations"))
     parser.add_argument("--linear-solvers", default="mumps", dest="linear_solvers",
                         type=lambda s: _list(s, LINEAR_SOLVERS, "--linear-solvers"))
+    parser.add_argument("--rows", default="used", type=lambda s: _list(s, ROW_SETS, "--rows"),
+                        help="rows of g Ipopt gets: used (those the candidate bounds), all")
     parser.add_argument("--repeats", type=int, default=1, help="reused-solver solves per record (median)")
     args = parser.parse_args(argv)
     if args.repeats < 1:
@@ -135,9 +143,10 @@ def bench_trajopt(argv: Sequence[str] | None = None) -> int:
         for name in args.scenarios:
             for par in args.parameterizations:
                 for solver in args.linear_solvers:
-                    record = bench_record(name, par, args.repeats, solver)
-                    print(_format(record), flush=True)
-                    records.append(record)
+                    for rows in args.rows:
+                        record = bench_record(name, par, args.repeats, solver, rows)
+                        print(_format(record), flush=True)
+                        records.append(record)
     except PlanningError as exc:
         print(f"bench trajopt: {exc}", file=sys.stderr)
         return 2

@@ -126,6 +126,9 @@ class TrajOptSettings:
     mu_strategy: str = "adaptive"  # Ipopt barrier update: "adaptive" or "monotone"
     mu_init: float = 0.1
     compile_derivatives: bool = True  # gcc -O1 once per machine (cached); interpreted otherwise
+    # Rows a candidate leaves without a finite bound (contact rows of limbs not in contact, clearance
+    # pairs that cannot meet) are not given to Ipopt (trajopt.CandidateSolver); false: all rows, unbounded.
+    drop_unused_rows: bool = True
 
 
 @dataclass(frozen=True)

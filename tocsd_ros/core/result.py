@@ -116,6 +116,7 @@ class SolveStats:
     variables: int
     constraints: int
     nodes: int
+    solver_rows: int = 0  # rows of g given to Ipopt (those the candidate bounds)
     peak_rss_mb: float = 0.0  # resident-memory high-water mark of the process that solved, after the solve
 
     def as_dict(self) -> dict:

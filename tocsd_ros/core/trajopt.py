@@ -1,9 +1,10 @@
 """Solve one contact schedule: set a cached, built-once NLP up for a candidate, run Ipopt, judge it.
 
-``solve_schedule`` is what a worker runs. Per process, one solver is built per ``ProblemShape`` (robot,
-parameterisation, number of intervals, number of surfaces) and reused for every candidate of that
-shape: the candidate only changes parameters (interval steps, contact-slot geometry, goal), bounds
-(which constraints and forces are active) and the initial guess.
+``solve_schedule`` is what a worker runs. Per process, one problem (derivatives, layout) is built per
+``ProblemShape`` (robot, parameterisation, number of intervals, number of surfaces) and reused for every
+candidate of that shape: the candidate only changes parameters (interval steps, contact-slot geometry,
+goal), bounds (which constraints and forces are active) and the initial guess. Ipopt gets only the rows
+the candidate bounds (``CandidateSolver``), an instance made from the problem's derivatives per row set.
 
 Surface choice (stated, not searched): a phase may pin the surface per end-effector (fixed phases of
 a scenario); otherwise an end-effector that stays in contact keeps its surface, and a new contact goes
@@ -67,18 +68,72 @@ FULL_SHARE_CAPACITY = 2.0  # body weights: a limb that can hold this much gets a
 
 
 @dataclass
-class BuiltProblem:
-    layout: Layout
+class CandidateSolver:
+    """Ipopt on the rows one candidate uses (``rows`` of the problem's g): a row with no finite bound is
+    not given to Ipopt, which would otherwise keep it with a free slack and a multiplier in every KKT
+    system (a quarter of the rows of a handrail candidate) and in its infeasibility measure."""
+    rows: np.ndarray
     solver: ca.Function
     monitor: IterateMonitor
+
+
+@dataclass
+class BuiltProblem:
+    layout: Layout
+    nlp: dict
+    derivatives: dict
+    options: dict  # nlpsol options but the iteration callback
+    constraints: ca.Function  # every row of g at (x, p)
     build_time_s: float
     solves: int = 0  # the build time is reported with the first solve only
     # seconds per Ipopt iteration of this process's recent solves (how fast this machine runs this problem)
     iteration_seconds: list[float] = field(default_factory=list)
+    current: CandidateSolver | None = None  # the last candidate's solver (its continuation and polish reuse it)
+
+    def all_rows(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
+        return np.asarray(self.constraints(x, p)).ravel()
 
     def record_iteration_time(self, solve_time_s: float, iterations: int) -> None:
         if iterations >= MIN_TIMED_ITERATIONS:
             self.iteration_seconds = (self.iteration_seconds + [solve_time_s / iterations])[-RECENT_SOLVES:]
+
+    def solver_for(self, rows: np.ndarray) -> CandidateSolver:
+        """The solver on these rows of g, built from the problem's derivatives (a few hundredths of a
+        second) unless the last candidate used the same rows."""
+        if self.current is not None and np.array_equal(self.current.rows, rows):
+            return self.current
+        self.current = None  # the previous solver's workspace goes before the next one's is allocated
+        release_freed_memory()
+        nlp, derivatives = restricted_to_rows(self.nlp, self.derivatives, rows, self.layout.n_g)
+        monitor = IterateMonitor(self.layout.n_x, len(rows), self.layout.n_p)
+        solver = ca.nlpsol("trajopt", "ipopt", nlp, {**self.options, **derivatives, "iteration_callback": monitor})
+        self.current = CandidateSolver(rows, solver, monitor)
+        return self.current
+
+
+def restricted_to_rows(nlp: dict, derivatives: dict, rows: np.ndarray, n_g: int) -> tuple[dict, dict]:
+    """The NLP and its derivative functions on ``rows`` of g (all of them: unchanged)."""
+    if len(rows) == n_g:
+        return nlp, derivatives
+    x, p = nlp["x"], nlp["p"]
+    selected = rows.tolist()
+    g, jac = derivatives["jac_g"](x, p)
+    lam_f, lam_rows = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", len(rows))
+    # multipliers of the rows left out are zero
+    scatter = ca.DM(ca.Sparsity.triplet(n_g, len(rows), selected, list(range(len(rows)))), 1.0)
+    return {**nlp, "g": nlp["g"][selected]}, {
+        "grad_f": derivatives["grad_f"],
+        "jac_g": ca.Function("jac_g", [x, p], [g[selected], jac[selected, :]], ["x", "p"], ["g", "jac_g_x"]),
+        "hess_lag": ca.Function("hess_lag", [x, p, lam_f, lam_rows],
+                                [derivatives["hess_lag"](x, p, lam_f, ca.mtimes(scatter, lam_rows))],
+                                ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])}
+
+
+def solved_rows(args: dict, drop_unused: bool) -> np.ndarray:
+    """Rows of g Ipopt gets for a candidate: those with a finite bound, or all."""
+    if not drop_unused:
+        return np.arange(len(args["lbg"]))
+    return np.nonzero(np.isfinite(args["lbg"]) | np.isfinite(args["ubg"]))[0]
 
 
 MIN_TIMED_ITERATIONS = 5  # fewer: dominated by the setup of the first iterations
@@ -192,7 +247,8 @@ def interrupt_running_solves() -> None:
     """Worker-side interrupt (cancel / time limit): a running Ipopt solve stops at its next iterate and
     returns its least-violated one, through the iteration callback's wall-clock deadline."""
     for built in list(_CACHE.values()):
-        built.monitor.interrupt()
+        if built.current is not None:
+            built.current.monitor.interrupt()
 
 
 def solver_options(settings: TrajOptSettings) -> dict:
@@ -228,16 +284,13 @@ def get_problem(robot: RobotModel, shape: ProblemShape, settings: TrajOptSetting
         _CACHE.popitem(last=False)
     start = time.perf_counter()
     nlp, derivatives, layout = build_nlp(robot, shape, cached_derivatives if settings.compile_derivatives else None)
-    monitor = IterateMonitor(layout.n_x, layout.n_g, layout.n_p)
     options = {
         "print_time": False,
         "calc_lam_p": False,  # needs derivatives of the compiled functions we do not provide
-        "iteration_callback": monitor,
-        **derivatives,
         "ipopt": solver_options(settings),
     }
-    solver = ca.nlpsol("trajopt", "ipopt", nlp, options)
-    built = BuiltProblem(layout, solver, monitor, time.perf_counter() - start)
+    constraints = ca.Function("g", [nlp["x"], nlp["p"]], [nlp["g"]])
+    built = BuiltProblem(layout, nlp, derivatives, options, constraints, time.perf_counter() - start)
     _CACHE[key] = built
     release_freed_memory()
     return built
@@ -813,6 +866,8 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     problem = get_problem(robot, shape, settings)
     start = time.perf_counter()
     setup = setup_candidate(robot, environment, goal, schedule, settings, problem.layout, shape, warm_start)
+    args = setup["args"]
+    candidate = problem.solver_for(solved_rows(args, settings.drop_unused_rows))
     setup_time = time.perf_counter() - start
     budget = settings.max_solver_iterations if max_iterations is None else max_iterations
     time_limit_s = stall_time_limit(time_limit_s, budget, settings.candidate_stall_factor,
@@ -820,35 +875,41 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     # the search's verdict on a fresh candidate: a continuation or polish starts from an iterate that has
     # already shown its progress, and a solve to convergence is not asked whether it gets feasible
     progress = progress_check(settings) if warm_start is None and stop_when_feasible else None
-    problem.monitor.reset(budget, setup["args"], settings.violation_tolerance, stop_when_feasible, time_limit_s,
-                          progress)
+    rows = candidate.rows
+    solver_args = {**args, "lbg": args["lbg"][rows], "ubg": args["ubg"][rows]}
+    if "lam_g0" in args:
+        solver_args["lam_g0"] = args["lam_g0"][rows]
+    candidate.monitor.reset(budget, solver_args, settings.violation_tolerance, stop_when_feasible, time_limit_s,
+                            progress)
     start = time.perf_counter()
-    sol = problem.solver(**setup["args"])
+    sol = candidate.solver(**solver_args)
     first_solve = problem.solves == 0
     problem.solves += 1
     solve_time = time.perf_counter() - start
-    stats = problem.solver.stats()
+    stats = candidate.solver.stats()
     problem.record_iteration_time(solve_time, int(stats.get("iter_count", 0)))
-    best = problem.monitor.best
-    x, g = np.asarray(sol["x"]).ravel(), np.asarray(sol["g"]).ravel()
-    lam_x, lam_g = np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()
-    x_mask, g_mask = count_violations(x, g, setup["args"], settings.violation_tolerance)
+    x, lam_x, lam_rows = (np.asarray(sol[k]).ravel() for k in ("x", "lam_x", "lam_g"))
+    best = candidate.monitor.best
+    final = count_violations(x, np.asarray(sol["g"]).ravel(), solver_args, settings.violation_tolerance)
+    if best is not None and best["violations"] < sum(int(np.count_nonzero(mask)) for mask in final):
+        x, lam_x, lam_rows = best["x"], best["lam_x"], best["lam_g"]  # Ipopt wandered off a better iterate
+    g = problem.all_rows(x, args["p"])
+    lam_g = np.zeros(problem.layout.n_g)
+    lam_g[rows] = lam_rows  # a row left out has no multiplier
+    x_mask, g_mask = count_violations(x, g, args, settings.violation_tolerance)
     violations = int(np.count_nonzero(x_mask) + np.count_nonzero(g_mask))
-    if best is not None and best["violations"] < violations:  # Ipopt wandered off a better iterate
-        x, g, lam_x, lam_g = best["x"], best["g"], best["lam_x"], best["lam_g"]
-        x_mask, g_mask = count_violations(x, g, setup["args"], settings.violation_tolerance)
-        violations = best["violations"]
     layout = problem.layout
     eval_time = sum(v for k, v in stats.items() if k.startswith("t_wall_nlp_"))
     status = str(stats.get("return_status"))
     if status == "User_Requested_Stop" and violations == 0 and stop_when_feasible:
         status = "Stopped_At_Feasible_Iterate"
-    elif status == "User_Requested_Stop" and problem.monitor.stalled:
+    elif status == "User_Requested_Stop" and candidate.monitor.stalled:
         status = "Stopped_Without_Progress"
     solve_stats = SolveStats(status=status, iterations=int(stats.get("iter_count", 0)),
                              build_time_s=problem.build_time_s if first_solve else 0.0, setup_time_s=setup_time,
                              solve_time_s=solve_time, function_eval_time_s=float(eval_time),
                              variables=layout.n_x, constraints=layout.n_g, nodes=shape.n_intervals + 1,
+                             solver_rows=len(rows),
                              peak_rss_mb=process_peak_rss_mb())
     trajectory = extract_trajectory(robot, environment, schedule, layout, PARAMETERIZATIONS[shape.parameterization],
                                     x, g, setup["nodes"])
@@ -867,7 +928,7 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     between_nodes = "continuous_time" in groups
     near_miss = not between_nodes and 0 < violations <= settings.near_miss_violations
     # not after interrupt_running_solves (cancel, time limit): the continuation's reset would drop it
-    if (between_nodes or near_miss) and stop_when_feasible and left > 0 and not problem.monitor.interrupted:
+    if (between_nodes or near_miss) and stop_when_feasible and left > 0 and not candidate.monitor.interrupted:
         # Feasible at the nodes only: the first feasible iterate is barely so, and optimising on from it
         # smooths the motion. A near miss: optimise on until feasible (its own check between the nodes
         # may then continue it within the same iterations: no further extension). Kept only if it ends
