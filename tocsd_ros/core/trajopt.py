@@ -228,8 +228,7 @@ class IterateMonitor(ca.Callback):
     def eval(self, arg: list) -> list:
         self.count += 1
         values = {name: np.asarray(arg[i]).ravel() for i, name in enumerate(ca.nlpsol_out()) if name != "lam_p"}
-        x_mask, g_mask = count_violations(values["x"], values["g"], self.bounds, self.tolerance)
-        violations = int(np.count_nonzero(x_mask) + np.count_nonzero(g_mask))
+        violations = violation_count(values["x"], values["g"], self.bounds, self.tolerance)
         if self.best is None or violations <= self.best["violations"]:
             self.best = {**values, "violations": violations, "iteration": self.count - 1}
         self.largest.append(largest_violation(values["x"], values["g"], self.bounds))
@@ -260,9 +259,9 @@ def solver_options(settings: TrajOptSettings) -> dict:
             "mu_strategy": settings.mu_strategy, "mu_init": settings.mu_init}
 
 
-# Built solvers a process keeps, least recently used dropped first. A plan's candidates share one shape,
-# but a long-lived worker serving other tasks (robots, phase counts, surface counts) would otherwise keep
-# every solver it ever built with its workspace (Talos walks of 3, 5, 7, 9, 3 phases in one process: peak
+# Built problems a process keeps, least recently used dropped first (with the Ipopt instance of each). A
+# plan's candidates share one shape, but a long-lived worker serving other tasks (robots, phase counts,
+# surface counts) would otherwise keep every problem it ever built with its solver's workspace (Talos walks of 3, 5, 7, 9, 3 phases in one process: peak
 # 726 MB keeping all, 412 MB keeping one). Rebuilding from compiled derivatives takes 1-2 s for Talos.
 BUILT_PROBLEMS_KEPT = 1
 _CACHE: OrderedDict[tuple, BuiltProblem] = OrderedDict()
@@ -273,8 +272,8 @@ def _cache_key(shape: ProblemShape, settings: TrajOptSettings) -> tuple:
 
 
 def get_problem(robot: RobotModel, shape: ProblemShape, settings: TrajOptSettings) -> BuiltProblem:
-    """The built solver for this shape and these solver options, built on first use in this process (the
-    ``BUILT_PROBLEMS_KEPT`` most recently used stay built)."""
+    """The built problem for this shape and these solver options, built on first use in this process (the
+    ``BUILT_PROBLEMS_KEPT`` most recently used stay built); ``BuiltProblem.solver_for`` gives its Ipopt."""
     key = _cache_key(shape, settings)
     cached = _CACHE.get(key)
     if cached is not None:
@@ -818,6 +817,10 @@ def count_violations(x: np.ndarray, g: np.ndarray, args: dict, tolerance: float)
     return outside(x, args["lbx"], args["ubx"]), outside(g, args["lbg"], args["ubg"])
 
 
+def violation_count(x: np.ndarray, g: np.ndarray, args: dict, tolerance: float) -> int:
+    return sum(int(np.count_nonzero(mask)) for mask in count_violations(x, g, args, tolerance))
+
+
 def largest_violation(x: np.ndarray, g: np.ndarray, args: dict) -> float:
     """The largest distance of a variable or constraint outside its bounds (scaled units; NaN: inf)."""
     def excess(value: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
@@ -890,8 +893,8 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     problem.record_iteration_time(solve_time, int(stats.get("iter_count", 0)))
     x, lam_x, lam_rows = (np.asarray(sol[k]).ravel() for k in ("x", "lam_x", "lam_g"))
     best = candidate.monitor.best
-    final = count_violations(x, np.asarray(sol["g"]).ravel(), solver_args, settings.violation_tolerance)
-    if best is not None and best["violations"] < sum(int(np.count_nonzero(mask)) for mask in final):
+    final = violation_count(x, np.asarray(sol["g"]).ravel(), solver_args, settings.violation_tolerance)
+    if best is not None and best["violations"] < final:
         x, lam_x, lam_rows = best["x"], best["lam_x"], best["lam_g"]  # Ipopt wandered off a better iterate
     g = problem.all_rows(x, args["p"])
     lam_g = np.zeros(problem.layout.n_g)
