@@ -50,6 +50,33 @@ def test_assembled_jacobian_and_hessian_match_casadi(problem) -> None:
     np.testing.assert_allclose(np.asarray(ca.densify(hess)), hess_expected, rtol=1e-7, atol=1e-7)
 
 
+def test_joint_velocity_rows_bound_the_whole_interval(problem) -> None:
+    """Under the first-order hold the joint velocity is quadratic over an interval; with the node
+    velocities within their limits, the ``velocity_between`` rows within [-1, 1] bound every instant of
+    it (a row at the midpoint alone let it peak at 1.11 x the limit between the nodes)."""
+    nlp, _, layout = problem
+    robot = load_robot("talos")
+    rng = np.random.default_rng(3)
+    x_value = rng.standard_normal(layout.n_x)
+    p_value = rng.uniform(0.05, 0.2, layout.n_p)
+    g = np.asarray(ca.Function("g", [nlp["x"], nlp["p"]], [nlp["g"]])(x_value, p_value)).ravel()
+    limit = robot.v_limit[6:]
+    for k in range(layout.p_dt.shape[0]):
+        h = p_value[layout.p_dt[k]]
+        v0, a0, a1 = (x_value[idx[k + i]][6:] for idx, i in
+                      ((layout.velocity, 0), (layout.acceleration, 0), (layout.acceleration, 1)))
+        rows = g[layout.rows["velocity_between"][k]]
+        np.testing.assert_allclose(rows * limit, v0 + h / 2 * a0, rtol=1e-12, atol=1e-12)
+        v1 = v0 + h * (a0 + a1) / 2  # the velocity the integration rows give the next node
+        t = np.linspace(0.0, h, 201)[:, None]
+        speeds = np.abs(v0 + a0 * t + (a1 - a0) * t ** 2 / (2 * h))  # a linear in t over the interval
+        hull = np.max(np.abs([v0, rows * limit, v1]), axis=0)
+        assert np.all(speeds.max(axis=0) <= hull + 1e-12)
+        # not a loose bound: where the hold's acceleration changes sign, the peak is inside the interval
+        inside = (a0 * a1 < 0) & (speeds.max(axis=0) > np.maximum(np.abs(v0), np.abs(v1)) + 1e-9)
+        assert inside.any()
+
+
 def test_assembly_sums_repeated_entries() -> None:
     """Entries named up to six times, in any order: the assembled matrix holds each position's sum."""
     rng = np.random.default_rng(5)

@@ -599,7 +599,7 @@ def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoa
     ubg[mid_force] = midpoint_wrench_band ** 2  # the row is |f|^2
     lbg[mid_moment], ubg[mid_moment] = -midpoint_wrench_band, midpoint_wrench_band
     speed_limited = np.isfinite(robot.v_limit[6:])
-    lbg[rows["velocity_mid"][:, speed_limited]], ubg[rows["velocity_mid"][:, speed_limited]] = -1.0, 1.0
+    lbg[rows["velocity_between"][:, speed_limited]], ubg[rows["velocity_between"][:, speed_limited]] = -1.0, 1.0
     limited = np.isfinite(robot.effort_limit[6:])
     lbg[rows["effort"][:, limited]], ubg[rows["effort"][:, limited]] = -1.0, 1.0
     cone = rows["cone"][nodes.per_point(nodes.force_free)]  # (n_active, 5)

@@ -33,11 +33,12 @@ not use get infinite bounds. Families:
 - ``stick`` (interval, per contact point): displacement of the contact point over the interval.
   Both in world axes for a contact's first point; for a line's second point in its frame's axes, the
   component along the line last (implied by the first point: a candidate leaves it unbounded);
-- ``base_wrench_mid``, ``velocity_mid`` (interval): the floating-base rows of inverse dynamics (the
-  squared norm of the force and each moment component held within a small band,
-  ``TrajOptSettings.midpoint_wrench_band``), and the joint velocities against
-  their limits, at the interval midpoint (state, acceleration and forces of the hold there): dynamics
-  held at the nodes alone miss by about 0.1 m g in between;
+- ``base_wrench_mid`` (interval): the floating-base rows of inverse dynamics at the interval midpoint
+  (state, acceleration and forces of the hold there; the squared norm of the force and each moment
+  component held within a small band, ``TrajOptSettings.midpoint_wrench_band``): dynamics held at the
+  nodes alone miss by about 0.1 m g in between;
+- ``velocity_between`` (interval): the joint velocities' middle Bernstein coefficient over the interval
+  against their limits (with the node velocities' bounds, the whole interval is within them);
 - ``clearance`` (node) and ``clearance_mid`` (interval midpoint), per body and surface: distance of a
   body (contact point, radius 0, or collision sphere) from a surface minus its radius; a solid
   surface (thickness > 0) is a box and the distance is its (smoothed) signed distance, a thin one is its
@@ -177,7 +178,8 @@ FAMILIES: tuple[ConstraintFamily, ...] = (
     ConstraintFamily("clearance_mid", "interval", ("body", "surface"), "clearance at interval midpoints"),
     ConstraintFamily("base_wrench_mid", "interval", (4,),
                      "floating-base dynamics at interval midpoints (squared force norm, moment)"),
-    ConstraintFamily("velocity_mid", "interval", ("joints",), "joint velocity limits at interval midpoints"),
+    ConstraintFamily("velocity_between", "interval", ("joints",),
+                     "joint velocity limits over the interval (middle Bernstein coefficient)"),
     ConstraintFamily("goal_position", "last", (3,), "base reaches the goal"),
     ConstraintFamily("goal_rotation", "last", (3,), "final orientation"),
 )
@@ -421,7 +423,10 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     mid_rows = [wrench_mid[3 + i] for i in range(3)]
     mid_rows.insert(MID_FORCE_SQUARED_ROW, ca.sumsqr(force_mid))
     rows["base_wrench_mid"] = ca.vertcat(*mid_rows)
-    rows["velocity_mid"] = vel_mid[6:] / joint_speed
+    # Under the hold the joint velocity is quadratic over the interval; its Bernstein coefficients are
+    # v_k, v_k + a_k h / 2 and v_k+1, and it stays within their hull. The nodes bound the outer two, this
+    # row the middle one: the whole interval is within the limits (a midpoint row let it peak at 1.11 x).
+    rows["velocity_between"] = (vel[6:] + h / 2 * acc[6:]) / joint_speed
 
     def running(b_joints: ca.SX, b_vel: ca.SX, b_acc: ca.SX, b_force: ca.SX) -> ca.SX:
         return (weights[0] * ca.sumsqr(b_acc) + weights[1] * ca.sumsqr(b_force)
