@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="tocsd", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     _plan_parser(sub)
-    for name, text in (("bench", "benchmarks: trajopt, pool, experiments, report, load, shutdown"),
+    for name, text in (("bench", "benchmarks: trajopt, pool, experiments, report, load, shutdown, support"),
                        ("replay", "republish a recorded plan (.mcap) on ROS 2 topics"),
                        ("render", "figures and HTML animation from a recorded plan (.mcap)"),
                        ("recover", "rewrite a .mcap.partial left by a killed run as a valid, indexed .mcap"),

@@ -8,10 +8,12 @@ from typing import Callable, Sequence
 def bench_main(argv: Sequence[str]) -> int:
     from .load import bench_load, bench_shutdown
     from .pool import bench_pool
+    from .support import bench_support
     from .trajopt import bench_trajopt
 
     commands: dict[str, Callable[[Sequence[str]], int]] = {"trajopt": bench_trajopt, "pool": bench_pool,
-                                                           "load": bench_load, "shutdown": bench_shutdown}
+                                                           "load": bench_load, "shutdown": bench_shutdown,
+                                                           "support": bench_support}
     try:
         from .experiments import bench_experiments, bench_report
 
