@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from tocsd_ros.bench.experiments import bench_experiments, bench_report, experiment_sets
+from tocsd_ros.bench.experiments import bench_experiments, bench_report, experiment_sets, select_variants
 
 FIXTURE = Path(__file__).parent / "data" / "results_fixture"
 MIN_PNG_BYTES = 10_000  # a rendered figure, not an empty canvas
@@ -120,6 +120,16 @@ def test_smoke_run_writes_summary_and_resumes(tmp_path: Path) -> None:
 def test_unknown_set_is_rejected() -> None:
     with pytest.raises(SystemExit):
         bench_experiments(["--set", "nope"])
+
+
+def test_a_subset_of_variants_is_chosen_by_name(capsys) -> None:
+    variants = experiment_sets()["variants"]
+    chosen = select_variants(variants, "walk_2m,corridor_long_3m")
+    assert [v.name for v in chosen] == ["corridor_long_3m", "walk_2m"]  # the set's order
+    assert select_variants(variants, "") == variants.variants
+    with pytest.raises(SystemExit):
+        bench_experiments(["--set", "variants", "--only", "walk_2m,walk_9m"])
+    assert "unknown variants ['walk_9m']" in capsys.readouterr().err
 
 
 COMMITTED = Path(__file__).resolve().parents[1] / "docs" / "results"

@@ -275,6 +275,16 @@ def run_one(planner: Any, set_name: str, variant: Variant, seed: int, directory:
     return summary
 
 
+def select_variants(experiment: ExperimentSet, only: str) -> tuple[Variant, ...]:
+    """The set's variants named in ``only`` (comma-separated; empty: all of them), in the set's order."""
+    names = [name for name in only.split(",") if name]
+    known = [v.name for v in experiment.variants]
+    unknown = [name for name in names if name not in known]
+    if unknown:
+        raise ValueError(f"--only: unknown variants {unknown} of set {experiment.name!r}; known: {known}")
+    return tuple(v for v in experiment.variants if not names or v.name in names)
+
+
 def bench_experiments(argv: Sequence[str] | None = None) -> int:
     sets = experiment_sets()
     parser = argparse.ArgumentParser(prog="tocsd bench experiments",
@@ -285,9 +295,14 @@ def bench_experiments(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     parser.add_argument("--time-limit", type=float, default=0.0, dest="time_limit",
                         help="seconds per plan (the search stops and reports the best plan); 0 = none")
+    parser.add_argument("--only", default="", help="comma-separated variant names of the set (default: all)")
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error("--seeds must be >= 1")
+    try:
+        chosen = select_variants(sets[args.set_name], args.only)
+    except ValueError as exc:
+        parser.error(str(exc))
 
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -297,7 +312,7 @@ def bench_experiments(argv: Sequence[str] | None = None) -> int:
 
     experiment = sets[args.set_name]
     results = Path(args.results)
-    runs = [(v, seed) for v in experiment.variants for seed in range(1, args.seeds + 1)]
+    runs = [(v, seed) for v in chosen for seed in range(1, args.seeds + 1)]
     todo = [(v, seed) for v, seed in runs
             if not (run_dir(results, experiment.name, v.name, seed) / SUMMARY_NAME).exists()]
     console = Console(stderr=True, log_path=False)

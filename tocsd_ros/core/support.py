@@ -106,10 +106,12 @@ def stance_problem(robot_name: str) -> StanceProblem:
     tau = dynamics.rnea_function()(rotation, p, qj, rest, rest, forces * weight)
     positions, _ = dynamics.contact_poses_function()(rotation, p, qj)
     spheres = robot.collision_spheres
-    sphere_frames, sphere_rotations = WholeBodyDynamics(robot.model, [sp.frame for sp in spheres]
-                                                        ).contact_poses_function()(rotation, p, qj)
-    centres = [sphere_frames[:, b] + ca.mtimes(sphere_rotations[:, 3 * b:3 * b + 3], ca.DM(sp.offset))
-               for b, sp in enumerate(spheres)]
+    centres = []
+    if spheres:
+        sphere_frames, sphere_rotations = WholeBodyDynamics(robot.model, [sp.frame for sp in spheres]
+                                                            ).contact_poses_function()(rotation, p, qj)
+        centres = [sphere_frames[:, b] + ca.mtimes(sphere_rotations[:, 3 * b:3 * b + 3], ca.DM(sp.offset))
+                   for b, sp in enumerate(spheres)]
     limited = np.flatnonzero(np.isfinite(robot.effort_limit[6:]))
     scaled = tau[6:][limited.tolist()] / robot.effort_limit[6:][limited]
     coordinates, free_side, pyramids = [], [], []
