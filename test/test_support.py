@@ -79,5 +79,21 @@ def test_bench_support_prints_each_stance(capsys) -> None:
                           "--starts", "1"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].startswith("left_foot on ground, right_foot on ground: holds")
+    assert bench_support(["--stance", "left_foot:left_wall", "--starts", "1"]) == 0  # chimney, one wall
+    assert "no start found a posture" in capsys.readouterr().out.splitlines()[0]
     assert bench_support(["--stance", "left_foot:nowhere", "--environment", "flat", "--starts", "1"]) == 2
 
+
+
+def test_bench_support_takes_custom_surfaces(tmp_path, capsys) -> None:
+    walls = tmp_path / "walls.yaml"
+    walls.write_text("surfaces:\n" + "".join(
+        f"  - {{name: {side}_wall, origin: [0.0, {y}, 2.0], normal: [0.0, {-y / abs(y)}, 0.0], axis_u: [1.0, 0.0, 0.0],"
+        f" half_length_u: 1.0, half_length_v: 2.0, friction: 0.9, thickness: 0.05}}\n"
+        for side, y in (("left", 0.6), ("right", -0.6))))
+    assert bench_support(["--environment", "", "--surfaces", str(walls), "--starts", "2",
+                          "--stance", "left_foot:left_wall,right_hand:right_wall"]) == 0
+    assert ": holds" in capsys.readouterr().out.splitlines()[0]  # measured: 1.27 x its weight (16 starts)
+    assert bench_support(["--environment", "", "--surfaces", str(tmp_path / "none.yaml"),
+                          "--stance", "left_foot:left_wall"]) == 2
+    assert "cannot read surfaces file" in capsys.readouterr().out

@@ -7,13 +7,9 @@ import os
 import signal
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from tocsd_ros.core.errors import PlanningError
 from tocsd_ros.core.schedule import log_from_duration
-
-if TYPE_CHECKING:
-    from tocsd_ros.core.environment import Surface
 
 
 def _plan_parser(sub: argparse._SubParsersAction) -> None:
@@ -70,6 +66,7 @@ def plan_overrides(args: argparse.Namespace, scenario_goal: tuple[float, float, 
 
 
 def run_plan(args: argparse.Namespace) -> int:
+    from tocsd_ros.core.environment import surfaces_file
     from tocsd_ros.core.params import load_scenario
     from tocsd_ros.core.planner import Planner, request_for_scenario
     from tocsd_ros.core.robot import load_robot
@@ -81,7 +78,7 @@ def run_plan(args: argparse.Namespace) -> int:
 
     base = load_scenario(args.scenario)
     request = request_for_scenario(args.scenario, plan_overrides(args, base.goal.base_displacement),
-                                   extra_surfaces=_surfaces_file(args.surfaces, base.robot))
+                                   extra_surfaces=surfaces_file(args.surfaces, load_robot(base.robot).ee_names))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     planner = Planner()
@@ -109,26 +106,6 @@ def run_plan(args: argparse.Namespace) -> int:
     print(f"memory: peak resident set of a solving worker {'-' if worker_peak is None else f'{worker_peak:.0f} MB'}, "
           f"of this process {process_peak_rss_mb():.0f} MB")
     return 0 if result.feasible else 1
-
-
-def _surfaces_file(path: Path | None, robot_name: str) -> tuple["Surface", ...]:
-    if path is None:
-        return ()
-    import yaml
-
-    from tocsd_ros.core.environment import surface_from_dict
-    from tocsd_ros.core.errors import ErrorCode
-    from tocsd_ros.core.robot import load_robot
-
-    try:
-        spec = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise PlanningError(ErrorCode.INVALID_REQUEST, f"cannot read surfaces file {str(path)!r}: {exc}") from exc
-    if not isinstance(spec, dict) or not isinstance(spec.get("surfaces"), list):
-        raise PlanningError(ErrorCode.INVALID_REQUEST,
-                            f"{str(path)!r} must hold a mapping with a list `surfaces:` (see config/environments)")
-    known = load_robot(robot_name).ee_names
-    return tuple(surface_from_dict(s, known) for s in spec["surfaces"])
 
 
 def main(argv: list[str] | None = None) -> int:

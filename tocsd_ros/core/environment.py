@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
 import numpy as np
@@ -198,6 +199,20 @@ def resolve_kinds(surface: Surface, surface_kinds: Mapping[str, Sequence[str]]) 
         return surface
     users = tuple(name for name, kinds in surface_kinds.items() if surface.kind in kinds)
     return dataclasses.replace(surface, allowed_end_effectors=users, touchable=bool(users))
+
+
+def surfaces_file(path: Path | None, known_end_effectors: Sequence[str] | None = None) -> tuple[Surface, ...]:
+    """The surfaces of a YAML file holding a list ``surfaces:`` (as config/environments); none for None."""
+    if path is None:
+        return ()
+    try:
+        spec = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"cannot read surfaces file {str(path)!r}: {exc}") from exc
+    if not isinstance(spec, dict) or not isinstance(spec.get("surfaces"), list):
+        raise PlanningError(ErrorCode.INVALID_REQUEST,
+                            f"{str(path)!r} must hold a mapping with a list `surfaces:` (see config/environments)")
+    return tuple(surface_from_dict(s, known_end_effectors) for s in spec["surfaces"])
 
 
 def make_environment(preset: str, extra_surfaces: Sequence[Surface] = (),
