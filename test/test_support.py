@@ -56,7 +56,7 @@ def test_a_wall_stance_holds_its_weight_within_the_effort_limits(talos, chimney)
             assert abs(np.dot(force, axis)) <= surface.friction * normal + 1e-8
         assert abs(np.dot(on_walls[i] - surface.origin, surface.normal)) < 1e-6  # the point is on its wall
     assert np.all(result.q[7:] >= talos.q_lower[7:] - 1e-8) and np.all(result.q[7:] <= talos.q_upper[7:] + 1e-8)
-    # measured: 4.0-6.6 x its weight over 8 starts; the kinematic guess's wall postures were at the hip limits
+    # measured: 4.08 x its weight at best over 16 starts; the kinematic guess's wall postures were at the hip limits
     assert result.gamma > 2.0
 
 

@@ -1,8 +1,9 @@
 """``tocsd bench support``: how many times its own weight a robot can hold at rest in a stance.
 
-Each ``--stance`` lists end-effector:surface pairs of one environment (a preset, ``--surfaces``); for each, the best of
-``--starts`` local solves of ``core.support`` (posture, contact forces, effort limits, collision spheres
-out of the touched surfaces). A value below 1: the stance cannot hold the robot at all. Last line: JSON.
+Each ``--stance`` lists end-effector:surface pairs of one environment (a preset and/or ``--surfaces``);
+for each, the best of ``--starts`` local solves of ``core.support`` (posture, contact forces, effort
+limits, collision spheres out of the touched surfaces). A value below 1: the stance cannot hold the
+robot at all. Last line: JSON.
 """
 from __future__ import annotations
 

@@ -13,7 +13,8 @@ floating-base rows and ``|tau_j| <= t tau_max_j`` gives ``gamma* = 1 / t*`` (sca
 forces by gamma scales tau by gamma). Each contact point is a row in its surface's frame (height 0, u
 and v within the patch). The problem is nonconvex in the posture: the result is the best of several
 starts of a local solver, a lower bound on the true maximum. The robot's collision spheres stay out of
-the surfaces it touches; other surfaces and self-collisions are left out (they could only lower it).
+the surfaces it touches, by the TO's own clearance (a solid's box, a thin surface's plane); other surfaces
+and self-collisions are left out (they could only lower it).
 """
 from __future__ import annotations
 
@@ -26,13 +27,12 @@ import numpy as np
 import pinocchio as pin
 
 from .dynamics import WholeBodyDynamics
-from .environment import Environment, Surface
+from .environment import Environment
 from .errors import ErrorCode, PlanningError
 from .lie import so3_exp
 from .robot import RobotModel, load_robot
-from .transcription import friction_pyramid
-
-N_SURFACE_PARAMS = 13  # origin, normal, axis_u, axis_v, friction
+from .trajopt import slot_values, surface_values
+from .transcription import N_SLOT, N_SURFACE, friction_pyramid, surface_clearance
 
 
 @dataclass(frozen=True)
@@ -48,10 +48,6 @@ class StanceProblem:
     rows_free_side: slice  # base height above each point's surface
     rows_clearance: slice  # (sphere, point): sphere clearance from the point's surface
     n_g: int
-
-    def x(self, base: np.ndarray, rotation_offset: np.ndarray, joints: np.ndarray, forces: np.ndarray,
-          t: float) -> np.ndarray:
-        return np.concatenate([base, rotation_offset, joints, forces.ravel(), [t]])
 
     def split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
         nj, n_f = self.n_joints, 3 * self.n_points
@@ -88,10 +84,6 @@ class StanceProblem:
         return np.arange(start, start + 3)
 
 
-def surface_parameters(surface: Surface) -> np.ndarray:
-    return np.concatenate([surface.origin, surface.normal, surface.axis_u, surface.axis_v, [surface.friction]])
-
-
 @functools.lru_cache(maxsize=4)
 def stance_problem(robot_name: str) -> StanceProblem:
     robot = load_robot(robot_name)
@@ -99,7 +91,9 @@ def stance_problem(robot_name: str) -> StanceProblem:
     nj, n_points = robot.n_joints, len(robot.point_frames)
     p, w, qj = ca.SX.sym("p", 3), ca.SX.sym("w", 3), ca.SX.sym("qj", nj)
     forces, t = ca.SX.sym("F", 3, n_points), ca.SX.sym("t")
-    surfaces = ca.SX.sym("surfaces", N_SURFACE_PARAMS, n_points)
+    # per contact point, its surface as the TO gives it: contact-slot and clearance parameters
+    surfaces = ca.SX.sym("surfaces", N_SLOT, n_points)
+    solids = ca.SX.sym("solids", N_SURFACE, n_points)
     rotation = so3_exp(w)
     weight = robot.mass * robot.gravity
     rest = ca.DM.zeros(robot.model.nv)
@@ -122,11 +116,11 @@ def stance_problem(robot_name: str) -> StanceProblem:
         free_side.append(ca.dot(p - origin, normal))
         pyramids += friction_pyramid(forces[:, i], normal, axis_u, axis_v, surfaces[12, i])
     # each collision sphere clear of each contact point's surface (bounded where that surface is touched)
-    clearance = [ca.dot(centres[b] - surfaces[0:3, i], surfaces[3:6, i]) - sp.radius
+    clearance = [surface_clearance(centres[b], sp.radius, solids[:, i])
                  for b, sp in enumerate(spheres) for i in range(n_points)]
     g = ca.vertcat(tau[0:6] / weight, scaled - t, -scaled - t, *coordinates, *free_side, *clearance, *pyramids)
     x = ca.vertcat(p, w, qj, ca.vec(forces), t)  # forces point by point (column-major)
-    solver = ca.nlpsol("stance", "ipopt", {"x": x, "p": ca.vec(surfaces), "f": t, "g": g},
+    solver = ca.nlpsol("stance", "ipopt", {"x": x, "p": ca.vertcat(ca.vec(surfaces), ca.vec(solids)), "f": t, "g": g},
                        {"print_time": False, "ipopt": {"print_level": 0, "max_iter": 300, "tol": 1e-8, "sb": "yes"}})
     start = 6 + 2 * len(limited)
     free_side_rows = slice(start + 3 * n_points, start + 4 * n_points)
@@ -156,10 +150,6 @@ def _check_stance(robot: RobotModel, environment: Environment, stance: Mapping[s
         environment.surface(surface)  # raises with the known names
 
 
-def _configuration(base: np.ndarray, rotation: np.ndarray, joints: np.ndarray) -> np.ndarray:
-    return np.concatenate([base, pin.Quaternion(rotation).coeffs(), joints])
-
-
 def support_capacity(robot: RobotModel, environment: Environment, stance: Mapping[str, str], starts: int = 8,
                      seed: int = 0) -> SupportCapacity:
     """``gamma*`` of ``stance`` (end-effector -> surface name) over ``starts`` local solves: the reference
@@ -167,20 +157,20 @@ def support_capacity(robot: RobotModel, environment: Environment, stance: Mappin
     _check_stance(robot, environment, stance)
     problem = stance_problem(robot.name)
     bounds = problem.bounds()
-    surfaces = np.zeros((N_SURFACE_PARAMS, problem.n_points))
+    surfaces, solids = np.zeros((N_SLOT, problem.n_points)), np.zeros((N_SURFACE, problem.n_points))
     for i, owner in enumerate(robot.point_owner):
         name = stance.get(robot.ee_names[owner])
         if name is None:
             continue
         surface = environment.surface(name)
-        surfaces[:, i] = surface_parameters(surface)
+        surfaces[:, i], solids[:, i] = slot_values(surface), surface_values(surface)
         problem.load(bounds, i)
         rows = problem.coordinate_rows(i)
         bounds["lbg"][rows], bounds["ubg"][rows] = ([0.0, -surface.half_length_u, -surface.half_length_v],
                                                     [0.0, surface.half_length_u, surface.half_length_v])
         bounds["lbg"][problem.rows_free_side.start + i] = 0.0  # the body on the side it is pushed to
         problem.keep_clear(bounds, i)
-    parameters = surfaces.ravel(order="F")
+    parameters = np.concatenate([surfaces.ravel(order="F"), solids.ravel(order="F")])
     centre = np.mean([environment.surface(s).origin for s in stance.values()], axis=0)
     rng = np.random.default_rng(seed)
     gammas, best = [], None
@@ -188,7 +178,7 @@ def support_capacity(robot: RobotModel, environment: Environment, stance: Mappin
         base = np.array([centre[0], centre[1], robot.reference_q[2]]) + rng.uniform(-0.1, 0.1, 3)
         joints = np.clip(robot.reference_q[7:] + (rng.uniform(-0.3, 0.3, problem.n_joints) if k else 0.0),
                          robot.q_lower[7:], robot.q_upper[7:])
-        x0 = problem.x(base, np.zeros(3), joints, np.zeros((problem.n_points, 3)), 1.0)
+        x0 = np.concatenate([base, np.zeros(3), joints, np.zeros(3 * problem.n_points), [1.0]])
         solution = problem.solver(x0=x0, p=parameters, **bounds)
         t = float(solution["f"])
         converged = problem.solver.stats()["success"] and t > 0
@@ -198,7 +188,7 @@ def support_capacity(robot: RobotModel, environment: Environment, stance: Mappin
     if best is None:
         return SupportCapacity(dict(stance), 0.0, gammas, [], np.zeros((problem.n_points, 3)), robot.reference_q.copy())
     base, offset, joints, forces, t = problem.split(np.asarray(best["x"]).ravel())
-    q = _configuration(base, pin.exp3(offset), joints)
+    q = np.concatenate([base, pin.Quaternion(pin.exp3(offset)).coeffs(), joints])
     n_limited = len(problem.limited)
     ratio = np.abs(np.asarray(best["g"]).ravel()[6:6 + n_limited] + t)  # the rows are tau_j / tau_max_j - t
     names = [robot.model.names[j] for j in range(2, robot.model.njoints)]

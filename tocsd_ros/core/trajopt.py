@@ -669,8 +669,8 @@ def surface_values(surface: Surface) -> np.ndarray:
                             1.0 if surface.is_solid else 0.0]])
 
 
-def _slot_values(environment: Environment, s: int) -> np.ndarray:
-    srf = environment.surfaces[s]
+def slot_values(srf: Surface) -> np.ndarray:
+    """A contact slot's ``N_SLOT`` parameters for a surface (its in-stance flag 0)."""
     return np.concatenate([srf.origin, srf.normal, srf.axis_u, srf.axis_v, [srf.friction, 0.0]])
 
 
@@ -679,9 +679,9 @@ def parameters(environment: Environment, settings: TrajOptSettings, layout: Layo
     """Phase steps, contact-slot and surface geometry, goal, posture reference, cost weights."""
     p = np.zeros(layout.n_p)
     p[layout.p_dt] = nodes.dt
-    slot_values = np.array([_slot_values(environment, s) for s in range(len(environment.surfaces))])
+    slots = np.array([slot_values(s) for s in environment.surfaces])
     # inactive slots get a valid, unused geometry (surface 0)
-    p[layout.p_slot] = slot_values[np.maximum(nodes.per_point(nodes.node_surface), 0)]
+    p[layout.p_slot] = slots[np.maximum(nodes.per_point(nodes.node_surface), 0)]
     p[layout.p_slot[..., 13]] = nodes.per_point(nodes.in_contact)
     surface_rows = np.array([surface_values(s) for s in environment.surfaces])
     padding = np.tile(surface_rows[:1], (shape.n_surfaces - len(surface_rows), 1))
