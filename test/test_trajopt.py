@@ -443,9 +443,7 @@ def assign(robot: RobotModel, scenario_name: str, free: list[list[str]], duratio
     ee = robot.ee_names
     leading, trailing = fixed_phases(scenario, ee)
     schedule = leading + tuple(make_phase(c, duration, ee) for c in free) + trailing
-    ee_initial = np.array([m.translation for m in robot.frame_placements(robot.reference_q)])
-    assignment, _ = trajopt.assign_surfaces(robot, env, schedule, ee_initial,
-                                         np.asarray(scenario.goal.base_displacement, float))
+    assignment, _ = trajopt.assign_surfaces(robot, env, schedule, np.asarray(scenario.goal.base_displacement, float))
     names = [s.name for s in env.surfaces]
     table = [[names[s] if s >= 0 else None for s in row] for row in assignment]
     return schedule, table
@@ -484,9 +482,7 @@ def test_assign_surfaces_climbs_onto_a_step_and_ends_where_the_goal_is() -> None
     free = tuple(make_phase([LF, RH] if j % 2 == 0 else [RF, LH], 0.25, go2.ee_names) for j in range(8))
     leading, trailing = fixed_phases(scenario, go2.ee_names)
     schedule = leading + free + trailing
-    initial = np.array([m.translation for m in go2.frame_placements(go2.reference_q)])
-    assignment, targets = trajopt.assign_surfaces(go2, env, schedule, initial,
-                                                  np.asarray(scenario.goal.base_displacement, float))
+    assignment, targets = trajopt.assign_surfaces(go2, env, schedule, np.asarray(scenario.goal.base_displacement, float))
     names = [s.name for s in env.surfaces]
     step = env.surfaces[names.index("step")]
     up = np.array([0.0, 0.0, 1.0])

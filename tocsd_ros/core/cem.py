@@ -194,6 +194,11 @@ class CemMD:
         discrete = np.minimum(discrete, last_allowed[None, :]).astype(np.int64)
         return Population(discrete=discrete, continuous=continuous)
 
+    def sample_category(self, variable: int) -> int:
+        """One draw of discrete variable ``variable`` from its current distribution (a member's phase
+        drawn again, e.g. one whose stance the caller cannot use)."""
+        return int(self._rng.choice(self._params.n_categories, p=self._probs[variable]))
+
     def tell(self, population: Population, fitness: npt.ArrayLike) -> npt.NDArray[np.int64]:
         """Update the distributions from scored members (higher fitness is better).
 

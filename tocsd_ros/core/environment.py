@@ -16,6 +16,7 @@ rail, a box top, a wall slab), which no end-effector point or collision sphere m
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,9 +50,10 @@ class Surface:
     def is_solid(self) -> bool:
         return self.thickness > 0.0
 
-    @property
-    def axis_v(self) -> np.ndarray:
-        return np.cross(self.normal, self.axis_u)
+    @functools.cached_property
+    def axis_v(self) -> np.ndarray:  # cached: np.cross is most of the time of a search's stance checks
+        n, u = self.normal, self.axis_u
+        return np.array([n[1] * u[2] - n[2] * u[1], n[2] * u[0] - n[0] * u[2], n[0] * u[1] - n[1] * u[0]])
 
     def allows(self, end_effector: str) -> bool:
         return self.touchable and (not self.allowed_end_effectors or end_effector in self.allowed_end_effectors)

@@ -47,6 +47,10 @@ class SearchSettings:
     # Contact codes a free phase may take (bit i = end-effector i); () = every code but "all in contact"
     # for the robot's end-effector count (see schedule.contact_codes).
     allowed_codes: tuple[int, ...] = ()
+    # Free phases whose stance cannot carry the robot's weight (flight, one limb or two on the same wall of
+    # a chimney: core/stances.py) are drawn again from their distribution: for climbing tasks, where such
+    # a phase is a fall; off where flight phases are part of the motion (a vault, a run).
+    weight_bearing_phases: bool = False
     violation_penalty: float = -10.0
     # A failed solve (crash, timeout, exception) scores the worst fitness seen minus this.
     failure_penalty: float = 10.0
@@ -204,6 +208,8 @@ def validate_search(s: SearchSettings) -> None:
     if any(isinstance(c, bool) or not isinstance(c, int) or c < 0 for c in s.allowed_codes):
         raise bad(f"allowed_codes = {list(s.allowed_codes)}; contact codes are integers >= 0 "
                   "(bit i = end-effector i in contact; [] = all but all-in-contact)")
+    if not isinstance(s.weight_bearing_phases, bool):
+        raise bad(f"weight_bearing_phases = {s.weight_bearing_phases!r}; allowed true or false")
     if _finite(s.time_limit, "time_limit") < 0:
         raise bad(f"time_limit = {s.time_limit}; it must be >= 0 s (0 = no limit)")
     if s.workers < 0 or s.workers > 256:

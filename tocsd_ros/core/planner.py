@@ -30,9 +30,10 @@ from .objectives import Objective
 from .params import Scenario, SearchSettings, TaskGoal, TrajOptSettings, load_scenario
 from .result import PhysicsCheck, TrajOptResult, Trajectory
 from .robot import RobotModel, load_robot
-from .sizing import sized_for_task
 from .schedule import (ContactSchedule, Phase, contact_codes, decode_member, encode_phases, phase_from_dict,
                        schedule_to_dicts)
+from .sizing import sized_for_task
+from .stances import weight_bearing_codes_of_member
 from .trajopt import (assign_surfaces, clearance_active, ensure_compiled, initial_configuration,
                       interrupt_running_solves, solve_schedule)
 from .verify import physics_check
@@ -181,9 +182,8 @@ def check_start_clearance(robot: RobotModel, environment: Environment, first_pha
     the TO's guard margin). A body that starts below one (in the TO's initial configuration) violates that
     from the first node on: the task is infeasible before any search, so say so instead. ``first_phase``:
     the scenario's first fixed phase (None: none, the reference posture as it is)."""
-    ee_initial = np.array([m.translation for m in robot.frame_placements(robot.reference_q)])
     start = (first_phase or Phase((), 1.0),)
-    assignment, _ = assign_surfaces(robot, environment, start, ee_initial, np.zeros(3))
+    assignment, _ = assign_surfaces(robot, environment, start, np.zeros(3))
     bodies = robot.body_positions(initial_configuration(robot, environment, assignment))
     touching = assignment[0][:, None] == np.arange(len(environment.surfaces))
     guarded = clearance_active(robot, environment, bodies, touching)  # the TO's own rule
@@ -391,6 +391,9 @@ class _PlanRun:
                     break
                 self.iteration = iteration
                 population = cem.ask()
+                if s.weight_bearing_phases:
+                    population.discrete[:] = [self._weight_bearing(cem, population.discrete[m], population.continuous[m])
+                                              for m in range(len(population))]
                 retimed = self._retimed_member(s) if self.objective.retimes_kept_plan else None
                 warm_starts = {}
                 if retimed is not None:  # in place of a sample: the population keeps its size
@@ -412,6 +415,12 @@ class _PlanRun:
                 self._report()
         polish = self._polish()
         return self._result(polish)
+
+    def _weight_bearing(self, cem: CemMD, codes: np.ndarray, log_durations: np.ndarray) -> np.ndarray:
+        return weight_bearing_codes_of_member(self.robot, self.request.environment, codes, log_durations,
+                                              self.leading, self.trailing,
+                                              np.asarray(self.request.goal.base_displacement, float),
+                                              cem.sample_category)
 
     def _retimed_member(self, s: SearchSettings) -> tuple[np.ndarray, np.ndarray] | None:
         """The kept feasible plan's member with its free phases shortened by the current factor (within the

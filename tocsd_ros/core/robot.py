@@ -269,6 +269,27 @@ class RobotModel:
             out[i] = float(np.min(limits[loaded] / torque[loaded])) if loaded.any() else np.inf
         return out
 
+    @functools.cached_property
+    def reference_ee_positions(self) -> np.ndarray:
+        """World positions (n_end_effectors, 3) of the end-effector frames in the reference posture."""
+        return np.array([m.translation for m in self.frame_placements(self.reference_q)])
+
+    @functools.cached_property
+    def reference_limb_roots(self) -> np.ndarray:
+        """World positions (n_end_effectors, 3) of each end-effector's limb root in the reference posture:
+        the first joint of its chain that no other end-effector's chain shares (a hip, a shoulder; the
+        torso is shared)."""
+        data = self.model.createData()
+        pin.framesForwardKinematics(self.model, data, self.reference_q)
+        chains = [list(self.model.supports[self.model.frames[self.model.getFrameId(e.frame)].parentJoint])
+                  for e in self.end_effectors]
+        roots = []
+        for i, chain in enumerate(chains):
+            shared = {j for k, other in enumerate(chains) if k != i for j in other}
+            root = next((j for j in chain[2:] if j not in shared), chain[-1])  # [universe, floating base, ...]
+            roots.append(data.oMi[root].translation.copy())
+        return np.array(roots)
+
     def frame_placements(self, q: np.ndarray) -> list[pin.SE3]:
         """World placements of the end-effector frames at configuration ``q``."""
         data = self.model.createData()

@@ -353,7 +353,7 @@ def ensure_compiled(robot: RobotModel, environment: Environment, settings: TrajO
 
 
 def assign_surfaces(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
-                    ee_initial: np.ndarray, displacement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                    displacement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Surface index per (phase, end-effector) (-1 where free) and the contact point aimed at
     (the reference point projected onto the surface; NaN where free), for the initial guess."""
     names = robot.ee_names
@@ -362,7 +362,10 @@ def assign_surfaces(robot: RobotModel, environment: Environment, schedule: Conta
     def base_ref(time_s: float) -> np.ndarray:
         return displacement * min(time_s / total, 1.0)
 
+    ee_initial = robot.reference_ee_positions
     anchors = [(0.0, ee_initial[i].copy()) for i in range(len(names))]
+    roots_initial = robot.reference_limb_roots
+    reach = np.linalg.norm(ee_initial - roots_initial, axis=1)
     final_stance = [_final_stance_start(schedule, name) for name in names]
     assignment = -np.ones((len(schedule), len(names)), dtype=int)
     targets = np.full((len(schedule), len(names), 3), np.nan)
@@ -397,10 +400,30 @@ def assign_surfaces(robot: RobotModel, environment: Environment, schedule: Conta
                 chosen = nearest_reachable(environment, allowed, choice_point)
             assignment[j, i] = chosen
             if j == 0 or assignment[j - 1, i] != chosen:
-                anchors[i] = (t, environment.surfaces[chosen].project(point))
+                root = roots_initial[i] + base_ref(t)
+                anchors[i] = (t, within_reach(environment.surfaces[chosen], point, root, reach[i]))
             targets[j, i] = anchors[i][1]
         t += phase.duration
     return assignment, targets
+
+
+def within_reach(surface: Surface, point: np.ndarray, root: np.ndarray, reach: float) -> np.ndarray:
+    """The contact target for an end-effector aimed at ``point``: its projection onto the surface, moved
+    towards the projection of the limb's root until the root is within ``reach`` (its distance in the
+    reference posture), or as near as the surface allows.
+
+    The projection alone put Talos's feet on the chimney's walls at their standing height, 0.86 m from
+    the hips (beyond the straight leg's 0.81 m, at the hip roll limit); a bent limb can also push."""
+    aimed, nearest = surface.project(point), surface.project(root)
+    if np.linalg.norm(aimed - root) <= reach:
+        return aimed
+    if np.linalg.norm(nearest - root) >= reach:
+        return nearest
+    # |aimed + s (nearest - aimed) - root| = reach for s in (0, 1): the root side of the quadratic
+    step, offset = nearest - aimed, aimed - root
+    a, b, c = step @ step, 2.0 * step @ offset, offset @ offset - reach ** 2
+    s = (-b - np.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
+    return aimed + s * step
 
 
 def _final_stance_start(schedule: ContactSchedule, name: str) -> int | None:
@@ -526,8 +549,7 @@ def candidate_nodes(robot: RobotModel, environment: Environment, goal: TaskGoal,
     dt, times, node_phase, _ = _node_grid(schedule, counts)
     interval_phase = node_phase[:-1]
     displacement = np.asarray(goal.base_displacement, float)
-    ee_initial = np.array([m.translation for m in robot.frame_placements(robot.reference_q)])
-    assignment, targets = assign_surfaces(robot, environment, schedule, ee_initial, displacement)
+    assignment, targets = assign_surfaces(robot, environment, schedule, displacement)
     q0 = initial_configuration(robot, environment, assignment)
     interval_surface = assignment[interval_phase]
     node_surface = np.vstack([interval_surface, interval_surface[-1:]])

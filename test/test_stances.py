@@ -1,0 +1,96 @@
+"""Which stances can carry the weight (core/stances.py) and the chimney search that draws only those."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tocsd_ros.core.cem import CemMD, CemParameters
+from tocsd_ros.core.environment import make_environment, make_surface
+from tocsd_ros.core.params import load_scenario
+from tocsd_ros.core.planner import fixed_phases
+from tocsd_ros.core.robot import load_robot
+from tocsd_ros.core.schedule import contacts_to_code, decode_member
+from tocsd_ros.core.stances import _cone, cones_bear_weight, weight_bearing_codes_of_member
+from tocsd_ros.core.trajopt import assign_surfaces, within_reach
+
+
+def cone(normal, axis_u, mu: float) -> tuple[float, ...]:
+    return _cone(make_surface("s", [0.0, 0.0, 0.0], normal, axis_u, 1.0, 1.0, mu))
+
+
+GROUND = cone([0, 0, 1], [1, 0, 0], 0.8)
+LEFT_WALL = cone([0, -1, 0], [1, 0, 0], 0.9)
+RIGHT_WALL = cone([0, 1, 0], [1, 0, 0], 0.9)
+
+
+def test_weight_needs_opposing_walls_or_an_upward_surface() -> None:
+    assert cones_bear_weight((GROUND,))
+    assert cones_bear_weight((LEFT_WALL, RIGHT_WALL))
+    assert not cones_bear_weight((LEFT_WALL,))
+    assert not cones_bear_weight((LEFT_WALL, LEFT_WALL))  # normal forces all push one way
+    assert not cones_bear_weight(())  # flight
+    # a wall's friction holds at most mu x the grip: slippery opposing walls still hold, with a harder grip
+    assert cones_bear_weight((cone([0, -1, 0], [1, 0, 0], 0.01), cone([0, 1, 0], [1, 0, 0], 0.01)))
+
+
+@pytest.mark.parametrize("mu, holds", [(0.9, False), (1.1, True)])
+def test_a_45_degree_slope_holds_only_with_friction_above_one(mu: float, holds: bool) -> None:
+    """At rest the force is vertical: on a 45 degree slope its tangential part equals its normal part,
+    inside the pyramid |f_u| <= mu f_n only for mu >= 1."""
+    s = 1.0 / math.sqrt(2.0)
+    assert cones_bear_weight((cone([s, 0, s], [s, 0, -s], mu),)) is holds
+
+
+def test_within_reach_moves_a_wall_contact_up_to_the_limb_reach() -> None:
+    wall = make_surface("w", [0.0, 0.5, 1.0], [0, -1, 0], [1, 0, 0], 2.0, 2.0, 0.9)
+    root = np.array([0.0, 0.085, 0.95])
+    aimed = np.array([0.0, 0.085, 0.2])  # the foot's reference point, beside the wall
+    target = within_reach(wall, aimed, root, 0.748)
+    assert target[1] == pytest.approx(0.5)
+    assert np.linalg.norm(target - root) == pytest.approx(0.748)
+    assert 0.2 < target[2] < 0.95 and target[0] == pytest.approx(0.0)
+    near = np.array([0.0, 0.085, 0.7])
+    assert within_reach(wall, near, root, 0.748) == pytest.approx(wall.project(near))  # reachable: unchanged
+    far_root = np.array([0.0, -1.0, 0.95])  # the wall out of reach: its point nearest the root
+    assert within_reach(wall, aimed, far_root, 0.748) == pytest.approx([0.0, 0.5, 0.95])
+
+
+def test_chimney_member_gets_only_stances_that_carry_the_weight() -> None:
+    robot = load_robot("talos")
+    scenario = load_scenario("chimney")
+    assert scenario.search.weight_bearing_phases
+    env = make_environment(scenario.environment, known_end_effectors=robot.ee_names)
+    LF, RF, LH, RH = robot.ee_names
+    code = lambda *names: contacts_to_code(names, robot.ee_names)  # noqa: E731
+    leading, trailing = fixed_phases(scenario, robot.ee_names)
+    displacement = np.asarray(scenario.goal.base_displacement, float)
+    drawn = np.array([code(LF), code(LF, RF, LH), code(LF, LH), code(RH), 0, code(RF, LH)])
+    logs = np.full(len(drawn), math.log(0.3))
+    # redraws of each phase in turn: first an unusable stance again, then a usable one
+    offers = {0: [code(RF), code(LF, RH)], 2: [code(RF, RH), code(LH, RH)], 3: [code(LF, RF)], 4: [code(RF, LH, RH)]}
+    redraws: list[int] = []
+
+    def redraw(phase: int) -> int:
+        redraws.append(phase)
+        return offers[phase].pop(0)
+
+    codes = weight_bearing_codes_of_member(robot, env, drawn, logs, leading, trailing, displacement, redraw)
+    assert codes.tolist() == [code(LF, RH), code(LF, RF, LH), code(LH, RH), code(LF, RF), code(RF, LH, RH),
+                              code(RF, LH)]
+    assert redraws == [0, 0, 2, 2, 3, 4]
+    # the walls each stance is assigned (feet never on the ground again): both walls in every one
+    assignment, _ = assign_surfaces(robot, env, decode_member(codes, logs, robot.ee_names, leading, trailing),
+                                    displacement)
+    names = [s.name for s in env.surfaces]
+    for row in assignment[len(leading):len(leading) + len(codes)]:
+        assert {names[k] for k in row if k >= 0} == {"left_wall", "right_wall"}
+
+
+def test_sample_category_draws_only_allowed_categories() -> None:
+    cem = CemMD(CemParameters(n_categories=16, population_size=4, elites=2, max_iterations=1, initial_mean=0.0,
+                              initial_sigma=1.0, lower=-1.0, upper=1.0, allowed_categories=[[3, 5], [7]]),
+                2, np.random.default_rng(0))
+    assert {cem.sample_category(0) for _ in range(200)} == {3, 5}
+    assert {cem.sample_category(1) for _ in range(20)} == {7}

@@ -1,0 +1,81 @@
+"""Which stances can carry the robot's weight: a linear test on the surfaces' friction pyramids.
+
+A stance (a contact code, each end-effector in contact on the surface the TO assigns it) can hold the
+robot at rest only if forces inside those surfaces' pyramids (the TO's, ``transcription.friction_pyramid``)
+add up to the weight. Moments are left out (they depend on where the contacts are), so this is a
+necessary condition: a stance that fails it cannot stop the body falling while it lasts, whatever the
+posture. Examples: one limb or two on the same wall of a chimney (every normal force pushes one way),
+a flight phase. ``core/support.py`` measures how much a stance that passes can hold within the joints'
+effort limits (a nonconvex problem; this one is a small LP).
+"""
+from __future__ import annotations
+
+import functools
+from typing import Callable, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .environment import Environment, Surface
+from .robot import RobotModel
+from .schedule import Phase, decode_member
+from .trajopt import assign_surfaces
+from .transcription import friction_pyramid
+
+ROUNDING = 6  # decimals: surfaces whose pyramids agree to this are one cone
+MAX_REDRAWS = 50  # per free phase
+
+
+def _cone(surface: Surface) -> tuple[float, ...]:
+    return tuple(np.round(np.concatenate([surface.normal, surface.axis_u, surface.axis_v, [surface.friction]]),
+                          ROUNDING).tolist())
+
+
+@functools.lru_cache(maxsize=64)
+def _weight_problem(n_contacts: int) -> ca.Function:
+    """LP in the forces (weights of the robot): pyramid rows of each contact, their sum = the weight."""
+    forces = ca.SX.sym("f", 3, n_contacts)
+    cones = ca.SX.sym("cones", 10, n_contacts)  # normal, axis_u, axis_v, mu per contact
+    rows = [r for i in range(n_contacts)
+            for r in friction_pyramid(forces[:, i], cones[0:3, i], cones[3:6, i], cones[6:9, i], cones[9, i])]
+    g = ca.vertcat(*rows, ca.sum2(forces))
+    # minimise the normal forces: a bounded LP, its value unused
+    cost = sum(rows[5 * i] for i in range(n_contacts))
+    return ca.qpsol("weight_bearing", "highs", {"x": ca.vec(forces), "p": ca.vec(cones), "f": cost, "g": g},
+                    {"error_on_fail": False, "highs": {"output_flag": False}})
+
+
+@functools.lru_cache(maxsize=4096)
+def cones_bear_weight(cones: tuple[tuple[float, ...], ...]) -> bool:
+    """Whether forces inside these pyramids (normal, axis_u, axis_v, mu each) can add up to the weight,
+    gravity along -z."""
+    if not cones:
+        return False  # a flight phase
+    solver = _weight_problem(len(cones))
+    n = len(cones)
+    lower = np.tile([0.0, -np.inf, -np.inf, -np.inf, -np.inf], n)
+    upper = np.tile([np.inf, 0.0, 0.0, 0.0, 0.0], n)
+    weight = np.array([0.0, 0.0, 1.0])
+    solver(p=np.array(cones, float).T.ravel(order="F"), lbg=np.concatenate([lower, weight]),
+           ubg=np.concatenate([upper, weight]))
+    return bool(solver.stats()["success"])
+
+
+def weight_bearing_codes_of_member(robot: RobotModel, environment: Environment, codes: np.ndarray,
+                                   log_durations: np.ndarray, leading: Sequence[Phase], trailing: Sequence[Phase],
+                                   displacement: np.ndarray, redraw: Callable[[int], int],
+                                   max_redraws: int = MAX_REDRAWS) -> np.ndarray:
+    """A search member's codes with each free phase whose stance cannot carry the weight (on the surfaces
+    the TO assigns it, ``trajopt.assign_surfaces``, given the phases before it) drawn again with
+    ``redraw(phase)``, up to ``max_redraws`` times a phase (then it is kept as drawn)."""
+    codes = np.array(codes, dtype=np.int64)
+    ee_names = robot.ee_names
+    for j in range(len(codes)):
+        for _ in range(max_redraws):
+            schedule = decode_member(codes, log_durations, ee_names, leading, trailing)
+            assignment, _ = assign_surfaces(robot, environment, schedule, displacement)
+            cones = tuple(_cone(environment.surfaces[k]) for k in assignment[len(leading) + j] if k >= 0)
+            if cones_bear_weight(cones):
+                break
+            codes[j] = redraw(j)
+    return codes
