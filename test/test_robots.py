@@ -102,6 +102,18 @@ def test_a_line_contact_has_two_points_along_its_axis() -> None:
                                     "left_hand", "right_hand"]
 
 
+@pytest.mark.parametrize("name, roots", [
+    ("talos", ["leg_left_1_joint", "leg_right_1_joint", "arm_left_1_joint", "arm_right_1_joint"]),
+    ("go2", ["FL_hip_joint", "FR_hip_joint", "RL_hip_joint", "RR_hip_joint"])])
+def test_limb_roots_are_the_first_joints_no_other_limb_shares(name: str, roots: list[str]) -> None:
+    """Talos's hands share the torso joints: their roots are the shoulders."""
+    robot = load_robot(name)
+    data = robot.model.createData()
+    pin.forwardKinematics(robot.model, data, robot.reference_q)
+    expected = [data.oMi[robot.model.getJointId(j)].translation for j in roots]
+    assert np.allclose(robot.reference_limb_roots, expected)
+
+
 def test_force_capacity_is_where_the_first_joint_reaches_its_limit() -> None:
     talos = load_robot("talos")
     q = talos.reference_q

@@ -8,6 +8,7 @@ import pytest
 
 from tocsd_ros.core.cem import CemMD, CemParameters
 from tocsd_ros.core.environment import make_environment, make_surface
+from tocsd_ros.core.errors import ErrorCode, PlanningError
 from tocsd_ros.core.params import load_scenario
 from tocsd_ros.core.planner import fixed_phases
 from tocsd_ros.core.robot import load_robot
@@ -94,3 +95,9 @@ def test_sample_category_draws_only_allowed_categories() -> None:
                 2, np.random.default_rng(0))
     assert {cem.sample_category(0) for _ in range(200)} == {3, 5}
     assert {cem.sample_category(1) for _ in range(20)} == {7}
+
+
+def test_weight_bearing_phases_takes_only_a_boolean() -> None:
+    with pytest.raises(PlanningError, match="weight_bearing_phases = 'yes'; allowed true or false") as err:
+        load_scenario("chimney", {"search": {"weight_bearing_phases": "yes"}})
+    assert err.value.code == ErrorCode.INVALID_REQUEST
