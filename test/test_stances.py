@@ -12,7 +12,7 @@ from tocsd_ros.core.errors import ErrorCode, PlanningError
 from tocsd_ros.core.params import load_scenario
 from tocsd_ros.core.planner import fixed_phases
 from tocsd_ros.core.robot import load_robot
-from tocsd_ros.core.schedule import contacts_to_code, decode_member
+from tocsd_ros.core.schedule import contacts_to_code, decode_member, make_phase
 from tocsd_ros.core.stances import _cone, cones_bear_weight, weight_bearing_codes_of_member
 from tocsd_ros.core.trajopt import assign_surfaces, within_reach
 
@@ -61,7 +61,7 @@ def test_within_reach_moves_a_wall_contact_up_to_the_limb_reach() -> None:
 def test_chimney_member_gets_only_stances_that_carry_the_weight() -> None:
     robot = load_robot("talos")
     scenario = load_scenario("chimney")
-    assert scenario.search.weight_bearing_phases
+    assert scenario.search.weight_bearing_phases == "all"
     env = make_environment(scenario.environment, known_end_effectors=robot.ee_names)
     LF, RF, LH, RH = robot.ee_names
     code = lambda *names: contacts_to_code(names, robot.ee_names)  # noqa: E731
@@ -97,7 +97,48 @@ def test_sample_category_draws_only_allowed_categories() -> None:
     assert {cem.sample_category(1) for _ in range(20)} == {7}
 
 
-def test_weight_bearing_phases_takes_only_a_boolean() -> None:
-    with pytest.raises(PlanningError, match="weight_bearing_phases = 'yes'; allowed true or false") as err:
-        load_scenario("chimney", {"search": {"weight_bearing_phases": "yes"}})
+def test_weight_bearing_phases_names_its_modes() -> None:
+    allowed = r"allowed \['contacts', 'all', 'off'\]"
+    with pytest.raises(PlanningError, match=r"weight_bearing_phases = True; " + allowed) as err:
+        load_scenario("chimney", {"search": {"weight_bearing_phases": True}})
     assert err.value.code == ErrorCode.INVALID_REQUEST
+
+
+def test_by_default_only_contacts_that_cannot_carry_the_weight_are_drawn_again() -> None:
+    """Default mode ("contacts"): a flight phase stays; on upward surfaces (handrails) no stance is drawn
+    again, so the search there is the paper's."""
+    robot = load_robot("talos")
+    assert load_scenario("handrails").search.weight_bearing_phases == "contacts"
+
+    def never(phase: int) -> int:
+        raise AssertionError(f"phase {phase} drawn again")
+
+    for name in ("handrails", "chimney"):
+        scenario = load_scenario(name)
+        env = make_environment(scenario.environment, known_end_effectors=robot.ee_names)
+        leading, trailing = fixed_phases(scenario, robot.ee_names)
+        displacement = np.asarray(scenario.goal.base_displacement, float)
+        codes = np.arange(15) if name == "handrails" else np.array([0, 3, 0])  # chimney: flights, two feet
+        kept = weight_bearing_codes_of_member(robot, env, codes, np.full(len(codes), math.log(0.3)), leading,
+                                              trailing, displacement, never, keep_flight=True)
+        assert kept.tolist() == codes.tolist()
+
+
+@pytest.mark.parametrize("width", [1.0, 1.2])
+def test_a_stance_out_of_the_legs_reach_takes_the_walls(width: float) -> None:
+    """A custom 0.3 m climb between two walls, standing on the ground at the start: the final two-foot
+    stance is 0.3 m above the ground at the goal, 1.05 m below the hips (Talos's straight leg reaches
+    0.81 m), so it takes the walls, 0.42-0.52 m beside the feet; the start stays on the ground."""
+    robot = load_robot("talos")
+    LF, RF, LH, RH = robot.ee_names
+    walls = [make_surface(f"{side}_wall", [0.0, sign * width / 2, 2.0], [0.0, -sign, 0.0], [1.0, 0.0, 0.0], 1.0, 2.0,
+                          0.9, thickness=0.05) for side, sign in (("left", 1.0), ("right", -1.0))]
+    ground = make_surface("ground", [0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], 50.0, 50.0, 0.9,
+                          allowed_end_effectors=(LF, RF))
+    env = make_environment("", (ground, *walls), known_end_effectors=robot.ee_names)
+    feet = (LF, RF)
+    schedule = tuple(make_phase(c, 0.4, robot.ee_names) for c in (feet, (LF, LH, RH), (RF, LH, RH), feet))
+    assignment, _ = assign_surfaces(robot, env, schedule, np.array([0.0, 0.0, 0.3]))
+    names = [s.name for s in env.surfaces]
+    assert [names[k] for k in assignment[0][:2]] == ["ground", "ground"]
+    assert [names[k] for k in assignment[-1][:2]] == ["left_wall", "right_wall"]

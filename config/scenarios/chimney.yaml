@@ -24,8 +24,8 @@ search:
   initial_sigma: 1.0
   min_prob: 0.05
   allowed_codes: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14]
-  # between the walls a stance that cannot carry the weight (a flight, one limb, two on one wall) is a
+  # between the walls a phase that cannot carry the weight (a flight, one limb, two on one wall) is a
   # fall: such a phase is drawn again (core/stances.py)
-  weight_bearing_phases: true
+  weight_bearing_phases: all
 trajopt:
   max_solver_iterations: 60

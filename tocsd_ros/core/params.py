@@ -19,6 +19,7 @@ from .robot import config_dir, default_robot
 
 PARAMETERIZATIONS = ("tangent", "quaternion")
 VARIANCE_UPDATES = ("paper", "elite_std")
+WEIGHT_BEARING_PHASES = ("contacts", "all", "off")  # SearchSettings.weight_bearing_phases
 MAX_POPULATION = 512
 MAX_FREE_PHASES = 40
 MAX_SOLVER_ITERATIONS = 10_000
@@ -47,10 +48,11 @@ class SearchSettings:
     # Contact codes a free phase may take (bit i = end-effector i); () = every code but "all in contact"
     # for the robot's end-effector count (see schedule.contact_codes).
     allowed_codes: tuple[int, ...] = ()
-    # Free phases whose stance cannot carry the robot's weight (flight, one limb or two on the same wall of
-    # a chimney: core/stances.py) are drawn again from their distribution: for climbing tasks, where such
-    # a phase is a fall; off where flight phases are part of the motion (a vault, a run).
-    weight_bearing_phases: bool = False
+    # Which free phases are drawn again from their distribution when their stance cannot carry the robot's
+    # weight (core/stances.py): "contacts" those with contacts that cannot (one limb, or limbs on one wall
+    # only, of a chimney; on upward surfaces every stance can, so nothing changes there), "all" flight
+    # phases too (climbing, where a flight is a fall), "off" none.
+    weight_bearing_phases: str = "contacts"
     violation_penalty: float = -10.0
     # A failed solve (crash, timeout, exception) scores the worst fitness seen minus this.
     failure_penalty: float = 10.0
@@ -208,8 +210,8 @@ def validate_search(s: SearchSettings) -> None:
     if any(isinstance(c, bool) or not isinstance(c, int) or c < 0 for c in s.allowed_codes):
         raise bad(f"allowed_codes = {list(s.allowed_codes)}; contact codes are integers >= 0 "
                   "(bit i = end-effector i in contact; [] = all but all-in-contact)")
-    if not isinstance(s.weight_bearing_phases, bool):
-        raise bad(f"weight_bearing_phases = {s.weight_bearing_phases!r}; allowed true or false")
+    if s.weight_bearing_phases not in WEIGHT_BEARING_PHASES:
+        raise bad(f"weight_bearing_phases = {s.weight_bearing_phases!r}; allowed {list(WEIGHT_BEARING_PHASES)}")
     if _finite(s.time_limit, "time_limit") < 0:
         raise bad(f"time_limit = {s.time_limit}; it must be >= 0 s (0 = no limit)")
     if s.workers < 0 or s.workers > 256:

@@ -391,9 +391,9 @@ class _PlanRun:
                     break
                 self.iteration = iteration
                 population = cem.ask()
-                if s.weight_bearing_phases:
-                    population.discrete[:] = [self._weight_bearing(cem, population.discrete[m], population.continuous[m])
-                                              for m in range(len(population))]
+                if s.weight_bearing_phases != "off":
+                    population.discrete[:] = [self._weight_bearing(cem, codes, logs)
+                                              for codes, logs in zip(population.discrete, population.continuous)]
                 retimed = self._retimed_member(s) if self.objective.retimes_kept_plan else None
                 warm_starts = {}
                 if retimed is not None:  # in place of a sample: the population keeps its size
@@ -420,7 +420,8 @@ class _PlanRun:
         return weight_bearing_codes_of_member(self.robot, self.request.environment, codes, log_durations,
                                               self.leading, self.trailing,
                                               np.asarray(self.request.goal.base_displacement, float),
-                                              cem.sample_category)
+                                              cem.sample_category,
+                                              keep_flight=self.search.weight_bearing_phases == "contacts")
 
     def _retimed_member(self, s: SearchSettings) -> tuple[np.ndarray, np.ndarray] | None:
         """The kept feasible plan's member with its free phases shortened by the current factor (within the

@@ -63,15 +63,18 @@ def cones_bear_weight(cones: tuple[tuple[float, ...], ...]) -> bool:
 
 def weight_bearing_codes_of_member(robot: RobotModel, environment: Environment, codes: np.ndarray,
                                    log_durations: np.ndarray, leading: Sequence[Phase], trailing: Sequence[Phase],
-                                   displacement: np.ndarray, redraw: Callable[[int], int],
+                                   displacement: np.ndarray, redraw: Callable[[int], int], keep_flight: bool = False,
                                    max_redraws: int = MAX_REDRAWS) -> np.ndarray:
     """A search member's codes with each free phase whose stance cannot carry the weight (on the surfaces
     the TO assigns it, ``trajopt.assign_surfaces``, given the phases before it) drawn again with
-    ``redraw(phase)``, up to ``max_redraws`` times a phase (then it is kept as drawn)."""
+    ``redraw(phase)``, up to ``max_redraws`` times a phase (then it is kept as drawn); with ``keep_flight`` a
+    flight phase is kept."""
     codes = np.array(codes, dtype=np.int64)
     ee_names = robot.ee_names
     for j in range(len(codes)):
         for _ in range(max_redraws):
+            if keep_flight and codes[j] == 0:
+                break
             schedule = decode_member(codes, log_durations, ee_names, leading, trailing)
             assignment, _ = assign_surfaces(robot, environment, schedule, displacement)
             cones = tuple(_cone(environment.surfaces[k]) for k in assignment[len(leading) + j] if k >= 0)

@@ -396,8 +396,10 @@ def assign_surfaces(robot: RobotModel, environment: Environment, schedule: Conta
                 # a stance that lasts to the end is where the motion ends: its surface is the one there (the
                 # guess still aims at the reference point, projected onto it: moving the target there as
                 # well made make plan's handrail candidate infeasible)
-                choice_point = ee_initial[i] + displacement if 0 < j == final_stance[i] else point
-                chosen = nearest_reachable(environment, allowed, choice_point)
+                final = 0 < j == final_stance[i]
+                choice_point = ee_initial[i] + displacement if final else point
+                root = roots_initial[i] + (displacement if final else base_ref(t))
+                chosen = nearest_reachable(environment, allowed, choice_point, root, REACH_MARGIN * reach[i])
             assignment[j, i] = chosen
             if j == 0 or assignment[j - 1, i] != chosen:
                 root = roots_initial[i] + base_ref(t)
@@ -437,11 +439,19 @@ def _final_stance_start(schedule: ContactSchedule, name: str) -> int | None:
 
 
 APPROACH_PROBE = 0.01  # m: a contact is approached along its surface's normal; this far above it must be free
+# A limb reaches this much beyond its reference-posture distance when choosing a surface (Talos's
+# straight leg: 0.81 m against 0.748 m); the guess's targets stay within the reference distance.
+REACH_MARGIN = 1.1
 
 
-def nearest_reachable(environment: Environment, allowed: list[int], point: np.ndarray) -> int:
+def nearest_reachable(environment: Environment, allowed: list[int], point: np.ndarray,
+                      root: np.ndarray | None = None, reach: float = np.inf) -> int:
     """The allowed surface nearest to ``point`` whose closest point to it can be reached: the point
-    ``APPROACH_PROBE`` above it (along the surface's normal) is not inside another solid.
+    ``APPROACH_PROBE`` above it (along the surface's normal) is not inside another solid, and the surface
+    is within ``reach`` of the limb's ``root``.
+
+    Without the reach a foot at the end of a 0.3 m climb between two walls took the ground, 0.3 m below
+    its reference point (the walls were 0.42 m beside it) and 1.05 m below its hip.
 
     Without the second condition a foot reaching a step's top from below (its reference point rises
     with the base, which takes the whole motion to climb) takes the ground under the step (where the
@@ -453,8 +463,9 @@ def nearest_reachable(environment: Environment, allowed: list[int], point: np.nd
     def reachable(k: int) -> bool:
         surface = environment.surfaces[k]
         probe = surface.project(point) + APPROACH_PROBE * surface.normal
-        return all(float(other.signed_distance(probe)) >= 0.0 for m, other in enumerate(environment.surfaces)
-                   if m != k and other.is_solid)
+        within_reach = root is None or surface.distance(root) <= reach
+        return within_reach and all(float(other.signed_distance(probe)) >= 0.0
+                                    for m, other in enumerate(environment.surfaces) if m != k and other.is_solid)
 
     return next((k for k in ranked if reachable(k)), ranked[0])
 
