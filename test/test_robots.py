@@ -112,6 +112,9 @@ def test_limb_roots_are_the_first_joints_no_other_limb_shares(name: str, roots: 
     pin.forwardKinematics(robot.model, data, robot.reference_q)
     expected = [data.oMi[robot.model.getJointId(j)].translation for j in roots]
     assert np.allclose(robot.reference_limb_roots, expected)
+    # limb lengths, joint to joint to the contact frame: Talos's legs 0.812 m hip to sole, arms 0.776 m
+    assert robot.limb_lengths == pytest.approx({"talos": [0.812] * 2 + [0.776] * 2, "go2": [0.54] * 4}[name],
+                                               abs=1e-3)
 
 
 def test_force_capacity_is_where_the_first_joint_reaches_its_limit() -> None:

@@ -48,14 +48,14 @@ def test_within_reach_moves_a_wall_contact_up_to_the_limb_reach() -> None:
     wall = make_surface("w", [0.0, 0.5, 1.0], [0, -1, 0], [1, 0, 0], 2.0, 2.0, 0.9)
     root = np.array([0.0, 0.085, 0.95])
     aimed = np.array([0.0, 0.085, 0.2])  # the foot's reference point, beside the wall
-    target = within_reach(wall, aimed, root, 0.748)
+    target = within_reach(wall, aimed, root, 0.748, 0.812)  # 0.855 m away: beyond the straight leg
     assert target[1] == pytest.approx(0.5)
     assert np.linalg.norm(target - root) == pytest.approx(0.748)
     assert 0.2 < target[2] < 0.95 and target[0] == pytest.approx(0.0)
-    near = np.array([0.0, 0.085, 0.7])
-    assert within_reach(wall, near, root, 0.748) == pytest.approx(wall.project(near))  # reachable: unchanged
+    within_length = np.array([0.0, 0.085, 0.3])  # 0.757 m: the limb reaches it, unchanged
+    assert within_reach(wall, within_length, root, 0.748, 0.812) == pytest.approx(wall.project(within_length))
     far_root = np.array([0.0, -1.0, 0.95])  # the wall out of reach: its point nearest the root
-    assert within_reach(wall, aimed, far_root, 0.748) == pytest.approx([0.0, 0.5, 0.95])
+    assert within_reach(wall, aimed, far_root, 0.748, 0.812) == pytest.approx([0.0, 0.5, 0.95])
 
 
 def test_chimney_member_gets_only_stances_that_carry_the_weight() -> None:

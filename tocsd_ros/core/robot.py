@@ -275,20 +275,33 @@ class RobotModel:
         return np.array([m.translation for m in self.frame_placements(self.reference_q)])
 
     @functools.cached_property
-    def reference_limb_roots(self) -> np.ndarray:
-        """World positions (n_end_effectors, 3) of each end-effector's limb root in the reference posture:
-        the first joint of its chain that no other end-effector's chain shares (a hip, a shoulder; the
-        torso is shared)."""
+    def _limbs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per end-effector: its limb root's position in the reference posture (the first joint of its chain
+        that no other end-effector's chain shares: a hip, a shoulder; the torso is shared), and the
+        limb's length, summed joint to joint from the root to the frame (no posture reaches farther)."""
         data = self.model.createData()
         pin.framesForwardKinematics(self.model, data, self.reference_q)
         chains = [list(self.model.supports[self.model.frames[self.model.getFrameId(e.frame)].parentJoint])
                   for e in self.end_effectors]
-        roots = []
-        for i, chain in enumerate(chains):
+        roots, lengths = [], []
+        for i, (ee, chain) in enumerate(zip(self.end_effectors, chains)):
             shared = {j for k, other in enumerate(chains) if k != i for j in other}
-            root = next((j for j in chain[2:] if j not in shared), chain[-1])  # [universe, floating base, ...]
-            roots.append(data.oMi[root].translation.copy())
-        return np.array(roots)
+            start = next((n for n, j in enumerate(chain) if n >= 2 and j not in shared), len(chain) - 1)
+            points = [data.oMi[j].translation for j in chain[start:]]
+            points.append(data.oMf[self.model.getFrameId(ee.frame)].translation)
+            roots.append(points[0].copy())
+            lengths.append(sum(float(np.linalg.norm(b - a)) for a, b in zip(points, points[1:])))
+        return np.array(roots), np.array(lengths)
+
+    @property
+    def reference_limb_roots(self) -> np.ndarray:
+        """World positions (n_end_effectors, 3) of the limb roots in the reference posture (``_limbs``)."""
+        return self._limbs[0]
+
+    @property
+    def limb_lengths(self) -> np.ndarray:
+        """Upper bound of each limb's reach from its root (``_limbs``), m."""
+        return self._limbs[1]
 
     def frame_placements(self, q: np.ndarray) -> list[pin.SE3]:
         """World placements of the end-effector frames at configuration ``q``."""

@@ -399,25 +399,27 @@ def assign_surfaces(robot: RobotModel, environment: Environment, schedule: Conta
                 final = 0 < j == final_stance[i]
                 choice_point = ee_initial[i] + displacement if final else point
                 root = roots_initial[i] + (displacement if final else base_ref(t))
-                chosen = nearest_reachable(environment, allowed, choice_point, root, REACH_MARGIN * reach[i])
+                chosen = nearest_reachable(environment, allowed, choice_point, root, robot.limb_lengths[i])
             assignment[j, i] = chosen
             if j == 0 or assignment[j - 1, i] != chosen:
                 root = roots_initial[i] + base_ref(t)
-                anchors[i] = (t, within_reach(environment.surfaces[chosen], point, root, reach[i]))
+                anchors[i] = (t, within_reach(environment.surfaces[chosen], point, root, reach[i],
+                                              robot.limb_lengths[i]))
             targets[j, i] = anchors[i][1]
         t += phase.duration
     return assignment, targets
 
 
-def within_reach(surface: Surface, point: np.ndarray, root: np.ndarray, reach: float) -> np.ndarray:
-    """The contact target for an end-effector aimed at ``point``: its projection onto the surface, moved
-    towards the projection of the limb's root until the root is within ``reach`` (its distance in the
-    reference posture), or as near as the surface allows.
+def within_reach(surface: Surface, point: np.ndarray, root: np.ndarray, reach: float,
+                 length: float) -> np.ndarray:
+    """The contact target for an end-effector aimed at ``point``: its projection onto the surface, or, if
+    that is beyond the limb's ``length`` from its ``root``, moved towards the projection of the root until
+    the root is within ``reach`` (its distance in the reference posture), or as near as the surface allows.
 
     The projection alone put Talos's feet on the chimney's walls at their standing height, 0.86 m from
     the hips (beyond the straight leg's 0.81 m, at the hip roll limit); a bent limb can also push."""
     aimed, nearest = surface.project(point), surface.project(root)
-    if np.linalg.norm(aimed - root) <= reach:
+    if np.linalg.norm(aimed - root) <= length:
         return aimed
     if np.linalg.norm(nearest - root) >= reach:
         return nearest
@@ -439,16 +441,13 @@ def _final_stance_start(schedule: ContactSchedule, name: str) -> int | None:
 
 
 APPROACH_PROBE = 0.01  # m: a contact is approached along its surface's normal; this far above it must be free
-# A limb reaches this much beyond its reference-posture distance when choosing a surface (Talos's
-# straight leg: 0.81 m against 0.748 m); the guess's targets stay within the reference distance.
-REACH_MARGIN = 1.1
 
 
 def nearest_reachable(environment: Environment, allowed: list[int], point: np.ndarray,
                       root: np.ndarray | None = None, reach: float = np.inf) -> int:
     """The allowed surface nearest to ``point`` whose closest point to it can be reached: the point
     ``APPROACH_PROBE`` above it (along the surface's normal) is not inside another solid, and the surface
-    is within ``reach`` of the limb's ``root``.
+    is within ``reach`` of the limb's ``root`` (its length, ``RobotModel.limb_lengths``).
 
     Without the reach a foot at the end of a 0.3 m climb between two walls took the ground, 0.3 m below
     its reference point (the walls were 0.42 m beside it) and 1.05 m below its hip.
