@@ -19,7 +19,7 @@ import numpy as np
 from .environment import Environment, Surface
 from .robot import RobotModel
 from .schedule import Phase, decode_member
-from .trajopt import assign_surfaces
+from .trajopt import assign_surfaces, slot_values
 from .transcription import friction_pyramid
 
 ROUNDING = 6  # decimals: surfaces whose pyramids agree to this are one cone
@@ -27,8 +27,8 @@ MAX_REDRAWS = 50  # per free phase
 
 
 def _cone(surface: Surface) -> tuple[float, ...]:
-    return tuple(np.round(np.concatenate([surface.normal, surface.axis_u, surface.axis_v, [surface.friction]]),
-                          ROUNDING).tolist())
+    """normal, axis_u, axis_v, mu: the pyramid's part of the TO's contact-slot parameters."""
+    return tuple(np.round(slot_values(surface)[3:13], ROUNDING).tolist())
 
 
 @functools.lru_cache(maxsize=64)
@@ -70,15 +70,19 @@ def weight_bearing_codes_of_member(robot: RobotModel, environment: Environment, 
     ``redraw(phase)``, up to ``max_redraws`` times a phase (then it is kept as drawn); with ``keep_flight`` a
     flight phase is kept."""
     codes = np.array(codes, dtype=np.int64)
-    ee_names = robot.ee_names
+
+    def assigned() -> np.ndarray:  # a phase's surfaces depend on the phases before it: again after a redraw
+        schedule = decode_member(codes, log_durations, robot.ee_names, leading, trailing)
+        return assign_surfaces(robot, environment, schedule, displacement)[0]
+
+    assignment = assigned()
     for j in range(len(codes)):
         for _ in range(max_redraws):
             if keep_flight and codes[j] == 0:
                 break
-            schedule = decode_member(codes, log_durations, ee_names, leading, trailing)
-            assignment, _ = assign_surfaces(robot, environment, schedule, displacement)
             cones = tuple(_cone(environment.surfaces[k]) for k in assignment[len(leading) + j] if k >= 0)
             if cones_bear_weight(cones):
                 break
             codes[j] = redraw(j)
+            assignment = assigned()
     return codes

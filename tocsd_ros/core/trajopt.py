@@ -443,8 +443,8 @@ def _final_stance_start(schedule: ContactSchedule, name: str) -> int | None:
 APPROACH_PROBE = 0.01  # m: a contact is approached along its surface's normal; this far above it must be free
 
 
-def nearest_reachable(environment: Environment, allowed: list[int], point: np.ndarray,
-                      root: np.ndarray | None = None, reach: float = np.inf) -> int:
+def nearest_reachable(environment: Environment, allowed: list[int], point: np.ndarray, root: np.ndarray,
+                      reach: float) -> int:
     """The allowed surface nearest to ``point`` whose closest point to it can be reached: the point
     ``APPROACH_PROBE`` above it (along the surface's normal) is not inside another solid, and the surface
     is within ``reach`` of the limb's ``root`` (its length, ``RobotModel.limb_lengths``).
@@ -462,8 +462,7 @@ def nearest_reachable(environment: Environment, allowed: list[int], point: np.nd
     def reachable(k: int) -> bool:
         surface = environment.surfaces[k]
         probe = surface.project(point) + APPROACH_PROBE * surface.normal
-        within_reach = root is None or surface.distance(root) <= reach
-        return within_reach and all(float(other.signed_distance(probe)) >= 0.0
+        return surface.distance(root) <= reach and all(float(other.signed_distance(probe)) >= 0.0
                                     for m, other in enumerate(environment.surfaces) if m != k and other.is_solid)
 
     return next((k for k in ranked if reachable(k)), ranked[0])
