@@ -161,6 +161,8 @@ GO2 = {"urdf": "robots/go2_description/urdf/go2.urdf", "reference_posture": {"ba
     ({"limits": {"effort": {"*_wheel": 3.0}}}, r"pattern '\*_wheel' matches no joint"),
     ({"limits": {"torque": {}}}, r"unknown kinds \['torque'\]; allowed \['effort', 'velocity', 'position'\]"),
     ({"meshes": "dae"}, r"meshes = 'dae'; allowed \['visual', 'collision'\]"),
+    ({"max_jump_height": -0.1}, r"max_jump_height = -0.1: must be a height in metres > 0 \(or left out"),
+    ({"max_jump_height": "high"}, r"max_jump_height = 'high': must be a height in metres > 0"),
 ])
 def test_broken_descriptions_say_what_is_wrong(change: dict, message: str, tmp_path, monkeypatch) -> None:
     import yaml

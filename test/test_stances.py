@@ -13,7 +13,7 @@ from tocsd_ros.core.params import load_scenario
 from tocsd_ros.core.planner import fixed_phases
 from tocsd_ros.core.robot import load_robot
 from tocsd_ros.core.schedule import contacts_to_code, decode_member, make_phase
-from tocsd_ros.core.stances import _cone, cones_bear_weight, weight_bearing_codes_of_member
+from tocsd_ros.core.stances import _cone, airborne_time, cones_bear_weight, weight_bearing_codes_of_member
 from tocsd_ros.core.trajopt import assign_surfaces, within_reach
 
 
@@ -105,7 +105,7 @@ def test_weight_bearing_phases_names_its_modes() -> None:
 
 
 def test_by_default_only_contacts_that_cannot_carry_the_weight_are_drawn_again() -> None:
-    """Default mode ("contacts"): a flight phase stays; on upward surfaces (handrails) no stance is drawn
+    """Default mode ("contacts"): a flight phase Talos can jump stays; on upward surfaces (handrails) no stance is drawn
     again, so the search there is the paper's."""
     robot = load_robot("talos")
     assert load_scenario("handrails").search.weight_bearing_phases == "contacts"
@@ -122,6 +122,44 @@ def test_by_default_only_contacts_that_cannot_carry_the_weight_are_drawn_again()
         kept = weight_bearing_codes_of_member(robot, env, codes, np.full(len(codes), math.log(0.3)), leading,
                                               trailing, displacement, never, keep_flight=True)
         assert kept.tolist() == codes.tolist()
+
+
+def test_a_flight_longer_than_the_robot_can_jump_is_drawn_again() -> None:
+    """Talos jumps 0.2 m at most (its YAML): flights up to sqrt(8 * 0.2 / g) = 0.404 s; back-to-back flight
+    phases are one flight. A robot without the key (Go2) keeps every flight."""
+    robot = load_robot("talos")
+    assert robot.max_flight_duration == pytest.approx(math.sqrt(8 * 0.2 / 9.81), abs=1e-3)
+    assert load_robot("go2").max_flight_duration == math.inf
+    scenario = load_scenario("flat")
+    env = make_environment(scenario.environment, known_end_effectors=robot.ee_names)
+    leading, trailing = fixed_phases(scenario, robot.ee_names)
+    both = contacts_to_code(robot.ee_names[:2], robot.ee_names)
+    drawn = np.array([0, 0, both, 0])
+    logs = np.log([0.25, 0.25, 0.3, 0.5])
+    schedule = decode_member(drawn, logs, robot.ee_names, leading, trailing)
+    assert [airborne_time(schedule, len(leading) + j, len(leading), 4) for j in range(4)] == pytest.approx(
+        [0.25, 0.5, 0.0, 0.5])
+    offers = {1: [both], 3: [0, 1]}  # phase 3: a flight again (still 0.5 s), then the left foot
+    redraws: list[int] = []
+
+    def redraw(phase: int) -> int:
+        redraws.append(phase)
+        return offers[phase].pop(0)
+
+    codes = weight_bearing_codes_of_member(robot, env, drawn, logs, leading, trailing,
+                                           np.asarray(scenario.goal.base_displacement, float), redraw,
+                                           keep_flight=True)
+    assert codes.tolist() == [0, both, both, 1]
+    assert redraws == [1, 3, 3]
+
+
+def test_a_free_flight_running_into_a_fixed_flight_counts_it() -> None:
+    """After the last free phase, the fixed phases' flights that follow are part of its flight."""
+    ee = load_robot("talos").ee_names
+    flight, stance = make_phase([], 0.2, ee), make_phase(["left_foot"], 0.3, ee)
+    schedule = (stance, flight, flight, make_phase([], 0.15, ee), stance)
+    assert airborne_time(schedule, 2, n_leading=1, n_free=2) == pytest.approx(0.55)
+    assert airborne_time(schedule, 1, n_leading=1, n_free=2) == pytest.approx(0.2)
 
 
 @pytest.mark.parametrize("width", [1.0, 1.2])

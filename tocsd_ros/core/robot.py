@@ -14,7 +14,10 @@ A robot description (one file per robot, ``config/robots/<name>.yaml``; see READ
 - ``limits``: optional overrides of the URDF's ``effort``, ``velocity`` and ``position`` limits, by joint
   name pattern (for URDFs that carry placeholders);
 - ``collision_spheres`` kept out of solids, and ``meshes`` (``visual`` or ``collision``): the URDF
-  geometry drawn by the figures and the animation.
+  geometry drawn by the figures and the animation;
+- ``max_jump_height`` (m, optional): how far the robot can throw its body up. A flight of duration T
+  between stances at one height rises g T^2 / 8, so the search draws again any flight longer than
+  sqrt(8 h / g) (``core/stances.py``); without it flights of any length are tried.
 
 A description may ``extends: <robot>`` another one (one level): its own top-level keys replace that
 robot's (``talos_line_feet``: Talos with line-contact soles).
@@ -169,7 +172,7 @@ class RobotModel:
 
     def __init__(self, name: str, model: pin.Model, reference_q: np.ndarray,
                  end_effectors: list[EndEffector], urdf_path: Path, collision_spheres: tuple[CollisionSphere, ...],
-                 data_root: Path, mesh_source: str) -> None:
+                 data_root: Path, mesh_source: str, max_jump_height: float = np.inf) -> None:
         self.name = name
         self.collision_spheres = collision_spheres
         self.model = model
@@ -187,6 +190,8 @@ class RobotModel:
         self.v_limit = np.where(np.abs(model.velocityLimit) > 1e300, np.inf, model.velocityLimit)
         self.effort_limit = np.where(np.abs(model.effortLimit) > 1e300, np.inf, model.effortLimit)
         self.gravity = float(np.linalg.norm(model.gravity.linear))
+        # ballistic: a flight of duration T between two stances at one height peaks g T^2 / 8 above them
+        self.max_flight_duration = float(np.sqrt(8.0 * max_jump_height / self.gravity))
 
     @property
     def n_joints(self) -> int:
@@ -480,4 +485,7 @@ def _load_robot(name: str) -> RobotModel:
     meshes = spec.get("meshes", "visual")
     if meshes not in MESH_SOURCES:
         raise _bad(name, f"meshes = {meshes!r}; allowed {list(MESH_SOURCES)}")
-    return RobotModel(name, model, reference_q, end_effectors, urdf, spheres, root, meshes)
+    jump = spec.get("max_jump_height", np.inf)
+    if isinstance(jump, bool) or not isinstance(jump, (int, float)) or not jump > 0:
+        raise _bad(name, f"max_jump_height = {jump!r}: must be a height in metres > 0 (or left out: no limit)")
+    return RobotModel(name, model, reference_q, end_effectors, urdf, spheres, root, meshes, float(jump))

@@ -5,7 +5,8 @@ robot at rest only if forces inside those surfaces' pyramids (the TO's, ``transc
 add up to the weight. Moments are left out (they depend on where the contacts are), so this is a
 necessary condition: a stance that fails it cannot stop the body falling while it lasts, whatever the
 posture. Examples: one limb or two on the same wall of a chimney (every normal force pushes one way),
-a flight phase. ``core/support.py`` measures how much a stance that passes can hold within the joints'
+a flight phase. A flight is also too long when the robot cannot jump that high
+(``RobotModel.max_flight_duration``). ``core/support.py`` measures how much a stance that passes can hold within the joints'
 effort limits (a nonconvex problem; this one is a small LP).
 """
 from __future__ import annotations
@@ -61,6 +62,22 @@ def cones_bear_weight(cones: tuple[tuple[float, ...], ...]) -> bool:
     return bool(solver.stats()["success"])
 
 
+def airborne_time(schedule: Sequence[Phase], index: int, n_leading: int, n_free: int) -> float:
+    """How long the body has been in the air at the end of phase ``index`` of ``schedule`` (0 if that phase
+    has contacts): its flight and the flights just before it. Free phases after it are not counted (they
+    are still to be checked); after the last free phase, the fixed flights that follow it are."""
+    if schedule[index].contacts:
+        return 0.0
+    first = index
+    while first > 0 and not schedule[first - 1].contacts:
+        first -= 1
+    last = index
+    if index == n_leading + n_free - 1:
+        while last + 1 < len(schedule) and not schedule[last + 1].contacts:
+            last += 1
+    return float(sum(phase.duration for phase in schedule[first:last + 1]))
+
+
 def weight_bearing_codes_of_member(robot: RobotModel, environment: Environment, codes: np.ndarray,
                                    log_durations: np.ndarray, leading: Sequence[Phase], trailing: Sequence[Phase],
                                    displacement: np.ndarray, redraw: Callable[[int], int], keep_flight: bool = False,
@@ -68,21 +85,25 @@ def weight_bearing_codes_of_member(robot: RobotModel, environment: Environment, 
     """A search member's codes with each free phase whose stance cannot carry the weight (on the surfaces
     the TO assigns it, ``trajopt.assign_surfaces``, given the phases before it) drawn again with
     ``redraw(phase)``, up to ``max_redraws`` times a phase (then it is kept as drawn); with ``keep_flight`` a
-    flight phase is kept."""
+    flight phase is kept unless the body would then be in the air longer than the robot can jump
+    (``RobotModel.max_flight_duration``)."""
     codes = np.array(codes, dtype=np.int64)
 
-    def assigned() -> np.ndarray:  # a phase's surfaces depend on the phases before it: again after a redraw
+    def decoded() -> tuple[list[Phase], np.ndarray]:  # a phase's surfaces depend on the phases before it
         schedule = decode_member(codes, log_durations, robot.ee_names, leading, trailing)
-        return assign_surfaces(robot, environment, schedule, displacement)[0]
+        return schedule, assign_surfaces(robot, environment, schedule, displacement)[0]
 
-    assignment = assigned()
+    def holds(j: int) -> bool:
+        index = len(leading) + j
+        if codes[j] == 0 and keep_flight:
+            return airborne_time(schedule, index, len(leading), len(codes)) <= robot.max_flight_duration
+        return cones_bear_weight(tuple(_cone(environment.surfaces[k]) for k in assignment[index] if k >= 0))
+
+    schedule, assignment = decoded()
     for j in range(len(codes)):
         for _ in range(max_redraws):
-            if keep_flight and codes[j] == 0:
-                break
-            cones = tuple(_cone(environment.surfaces[k]) for k in assignment[len(leading) + j] if k >= 0)
-            if cones_bear_weight(cones):
+            if holds(j):
                 break
             codes[j] = redraw(j)
-            assignment = assigned()
+            schedule, assignment = decoded()
     return codes
