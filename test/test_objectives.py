@@ -165,7 +165,7 @@ def test_objective_fitness_scales() -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# the request path: PlannerOptions.objective / phase_duration, progress message, derived sizes
+# the request path: PlannerOptions.objective / phase_duration / weight_bearing_phases, progress, sizes
 # ---------------------------------------------------------------------------------------------
 GROUND = {"name": "ground", "origin": [0, 0, 0], "normal": [0, 0, 1], "axis_u": [1, 0, 0], "half_length_u": 50.0,
           "half_length_v": 50.0, "friction": 0.8, "allowed_end_effectors": ["left_foot", "right_foot"]}
@@ -197,6 +197,18 @@ def test_objective_and_phase_duration_from_the_message() -> None:
     assert "options.objective = 'fastest'" in info.value.message and "['feasibility', 'min_time', 'min_effort']" in info.value.message
     with pytest.raises(PlanningError, match=r"phase_duration = 2.0 s; allowed 0.202..0.705 s"):
         convert(preset="flat", phase_duration=2.0)
+
+
+def test_weight_bearing_phases_from_the_message() -> None:
+    """A custom climb can ask the search to redraw every flight (as the chimney preset does)."""
+    assert convert([GROUND]).scenario.search.weight_bearing_phases == "contacts"  # "" = the scenario's
+    assert convert(preset="chimney").scenario.search.weight_bearing_phases == "all"
+    assert convert([GROUND], weight_bearing_phases="all").scenario.search.weight_bearing_phases == "all"
+    with pytest.raises(PlanningError) as info:
+        convert([GROUND], weight_bearing_phases="flights")
+    assert info.value.code is ErrorCode.INVALID_REQUEST
+    assert info.value.message == ("options.weight_bearing_phases = 'flights'; allowed ['contacts', 'all', 'off'] "
+                                  "or '' (the scenario's)")
 
 
 def test_progress_message_carries_the_objective_value() -> None:

@@ -35,7 +35,7 @@ from .core.errors import ErrorCode, PlanningError
 
 NODE_NAME = "tocsd_planner"
 OPTION_NAMES = ("population_size", "elites", "max_iterations", "free_phases", "max_solver_iterations", "workers",
-                "seed", "time_limit", "objective", "phase_duration")
+                "seed", "time_limit", "objective", "phase_duration", "weight_bearing_phases")
 SURFACE_KEYS = ("name", "origin", "normal", "axis_u", "half_length_u", "half_length_v", "friction", "thickness",
                 "allowed_end_effectors", "kind")
 TASK_KEYS = ("robot", "environment", "goal", "options")
@@ -133,10 +133,10 @@ def build_request(robot: str = "", preset: str = "", surfaces: Sequence[Mapping[
     for name, value in options.items():
         if name in ("time_limit", "phase_duration"):
             setattr(request.options, name, _number(value, f"options.{name}"))
-        elif name == "objective":
+        elif name in ("objective", "weight_bearing_phases"):
             if not isinstance(value, str):
-                raise _invalid(f"options.objective = {value!r}; a string is required")
-            request.options.objective = value
+                raise _invalid(f"options.{name} = {value!r}; a string is required")
+            setattr(request.options, name, value)
         elif name == "seed":
             if value is not None:
                 request.options.use_seed, request.options.seed = True, _count(value, "options.seed")

@@ -234,7 +234,8 @@ def request_fields_dict(request: PlanRequest) -> dict:
                         "max_iterations": s.max_iterations, "free_phases": s.free_phases,
                         "max_solver_iterations": t.max_solver_iterations, "workers": s.workers or 0,
                         "use_seed": s.seed is not None, "seed": s.seed or 0, "time_limit": float(s.time_limit),
-                        "objective": s.objective, "phase_duration": math.exp(s.initial_log_duration)}}
+                        "objective": s.objective, "phase_duration": math.exp(s.initial_log_duration),
+                        "weight_bearing_phases": s.weight_bearing_phases}}
 
 
 def plan_request_dict(plan_id: str, fields: dict) -> dict:

@@ -19,3 +19,7 @@ float64 time_limit
 string objective
 # Initial duration guess of a free phase [s]; 0 = the scenario's (custom surfaces: derived from the robot).
 float64 phase_duration
+# Which sampled phases the search draws again before solving them: "contacts" (stances whose contacts
+# cannot carry the weight, flights longer than the robot can jump), "all" (also every flight: a climb
+# between walls) or "off". "" = the scenario's.
+string weight_bearing_phases
