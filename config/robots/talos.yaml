@@ -21,6 +21,6 @@ collision_spheres:
   - {name: left_fingers, frame: gripper_left_inner_double_link, radius: 0.05, end_effector: left_hand}
   - {name: right_fingers, frame: gripper_right_inner_double_link, radius: 0.05, end_effector: right_hand}
 meshes: visual
-# Talos is not built to jump; 0.2 m (flights up to 0.40 s) is above every flight of its feasible plans
-# measured here (the longest: 0.39 s, handrails).
+# Talos is not built to jump; 0.2 m (flights up to 0.40 s) is above every flight of its feasible
+# candidates measured here (the longest: 0.388 s, handrails).
 max_jump_height: 0.2
