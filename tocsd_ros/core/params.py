@@ -180,6 +180,14 @@ def _finite(value: Any, what: str) -> float:
     return float(value)
 
 
+def validate_weight_bearing_phases(mode: object, where: str = "weight_bearing_phases", also: str = "") -> None:
+    """INVALID_REQUEST unless ``mode`` is one of WEIGHT_BEARING_PHASES; ``also`` names what else ``where``
+    accepts (a request's "" = the scenario's)."""
+    if mode not in WEIGHT_BEARING_PHASES:
+        raise PlanningError(ErrorCode.INVALID_REQUEST,
+                            f"{where} = {mode!r}; allowed {list(WEIGHT_BEARING_PHASES)}{also}")
+
+
 def validate_search(s: SearchSettings) -> None:
     def bad(msg: str) -> PlanningError:
         return PlanningError(ErrorCode.INVALID_REQUEST, msg)
@@ -210,8 +218,7 @@ def validate_search(s: SearchSettings) -> None:
     if any(isinstance(c, bool) or not isinstance(c, int) or c < 0 for c in s.allowed_codes):
         raise bad(f"allowed_codes = {list(s.allowed_codes)}; contact codes are integers >= 0 "
                   "(bit i = end-effector i in contact; [] = all but all-in-contact)")
-    if s.weight_bearing_phases not in WEIGHT_BEARING_PHASES:
-        raise bad(f"weight_bearing_phases = {s.weight_bearing_phases!r}; allowed {list(WEIGHT_BEARING_PHASES)}")
+    validate_weight_bearing_phases(s.weight_bearing_phases)
     if _finite(s.time_limit, "time_limit") < 0:
         raise bad(f"time_limit = {s.time_limit}; it must be >= 0 s (0 = no limit)")
     if s.workers < 0 or s.workers > 256:

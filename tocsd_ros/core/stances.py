@@ -6,8 +6,8 @@ add up to the weight. Moments are left out (they depend on where the contacts ar
 necessary condition: a stance that fails it cannot stop the body falling while it lasts, whatever the
 posture. Examples: one limb or two on the same wall of a chimney (every normal force pushes one way),
 a flight phase. A flight is also too long when the robot cannot jump that high
-(``RobotModel.max_flight_duration``). ``core/support.py`` measures how much a stance that passes can hold within the joints'
-effort limits (a nonconvex problem; this one is a small LP).
+(``RobotModel.max_flight_duration``). ``core/support.py`` measures how much a stance that passes can hold
+within the joints' effort limits (a nonconvex problem; this one is a small LP).
 """
 from __future__ import annotations
 

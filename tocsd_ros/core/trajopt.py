@@ -462,8 +462,9 @@ def nearest_reachable(environment: Environment, allowed: list[int], point: np.nd
     def reachable(k: int) -> bool:
         surface = environment.surfaces[k]
         probe = surface.project(point) + APPROACH_PROBE * surface.normal
-        return surface.distance(root) <= reach and all(float(other.signed_distance(probe)) >= 0.0
-                                    for m, other in enumerate(environment.surfaces) if m != k and other.is_solid)
+        return surface.distance(root) <= reach and all(
+            float(other.signed_distance(probe)) >= 0.0
+            for m, other in enumerate(environment.surfaces) if m != k and other.is_solid)
 
     return next((k for k in ranked if reachable(k)), ranked[0])
 

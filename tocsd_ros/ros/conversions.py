@@ -12,8 +12,8 @@ Request semantics (also in the README):
 * ``options``: a zero (or false) field = the node's default option (parameter), whose zero means the
   scenario's value. When ``elites`` is defaulted it is capped at the population size; an explicit
   ``elites`` above it is INVALID_REQUEST. ``objective`` "" = the scenario's; ``phase_duration`` 0 = the
-  scenario's initial duration guess; ``weight_bearing_phases`` "" = the scenario's. The custom scenario derives the free phase count and that guess
-  from the task when they are left 0 (``core/sizing.py``).
+  scenario's initial duration guess; ``weight_bearing_phases`` "" = the scenario's. The custom scenario
+  derives the free phase count and that guess from the task when they are left 0 (``core/sizing.py``).
 """
 from __future__ import annotations
 
@@ -29,8 +29,8 @@ import numpy as np
 from ..core.environment import Environment, known_presets, make_environment, make_surface
 from ..core.errors import ErrorCode, PlanningError
 from ..core.objectives import validate_objective
-from ..core.params import (WEIGHT_BEARING_PHASES, Scenario, SearchSettings, TaskGoal, known_scenarios,
-                           load_scenario, scenario_for, validate_goal)
+from ..core.params import (Scenario, SearchSettings, TaskGoal, known_scenarios, load_scenario, scenario_for,
+                           validate_goal, validate_weight_bearing_phases)
 from ..core.planner import PlanRequest, PlanResult, Progress
 from ..core.result import Trajectory
 from ..core.robot import default_robot, load_robot, robot_description
@@ -185,9 +185,8 @@ def _overrides(options: Mapping[str, Any], defaults: Mapping[str, Any], base: Se
         validate_objective(options["objective"], "options.objective")
         overrides["search"]["objective"] = options["objective"]
     if options["weight_bearing_phases"]:
-        if options["weight_bearing_phases"] not in WEIGHT_BEARING_PHASES:
-            raise _invalid(f"options.weight_bearing_phases = {options['weight_bearing_phases']!r}; allowed "
-                           f"{list(WEIGHT_BEARING_PHASES)} or '' (the scenario's)")
+        validate_weight_bearing_phases(options["weight_bearing_phases"], "options.weight_bearing_phases",
+                                       " or '' (the scenario's)")
         overrides["search"]["weight_bearing_phases"] = options["weight_bearing_phases"]
     phase_duration = float(options["phase_duration"])
     if phase_duration < 0:
