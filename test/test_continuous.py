@@ -105,7 +105,8 @@ def test_standing_still_with_balancing_forces_has_no_residual(robot: RobotModel,
                 "ct_base_moment_residual_p95"):
         assert ct[key] < 1e-9, (key, ct)
     for key in ("ct_max_stance_slip", "ct_max_penetration", "ct_max_node_defect", "ct_max_configuration_defect",
-                "ct_max_touchdown_speed", "ct_worst_joint_velocity_ratio", "ct_max_joint_acceleration"):
+                "ct_max_touchdown_speed", "ct_worst_joint_velocity_ratio", "ct_max_joint_acceleration",
+                "ct_max_joint_position_excess"):
         assert ct[key] < 1e-9, (key, ct)
 
 
@@ -143,6 +144,24 @@ def test_first_order_hold_of_a_cubic_motion_lands_on_every_node(robot: RobotMode
     assert ct["ct_worst_joint_velocity_ratio"] >= np.max(np.abs(tr.v[:, 6:][:, limited]) / robot.v_limit[6:][limited])
     # The node check holds the nodes to the same first-order-hold rule.
     assert physics_check(robot, make_environment("flat"), tr).max_integration_residual < 1e-9
+
+
+def test_a_joint_swinging_past_its_limit_between_nodes_within_it_is_reported(robot: RobotModel,
+                                                                             standing_q: np.ndarray) -> None:
+    """Both nodes at a joint's upper limit, leaving it at +v and coming back at -v: the cubic between them
+    peaks v h / 4 above the limit (its node values alone say nothing is wrong)."""
+    joint, h, speed = 3, 0.1, 0.4  # leg_left_4 (knee): its range's upper end
+    q = np.array([standing_q, standing_q])
+    q[:, 7 + joint] = robot.q_upper[7 + joint]
+    v = np.zeros((2, robot.model.nv))
+    v[0, 6 + joint], v[1, 6 + joint] = speed, -speed
+    a = np.zeros((2, robot.model.nv))
+    a[:, 6 + joint] = -2 * speed / h  # the constant deceleration that turns +v into -v over h
+    tr = synthetic(robot, np.array([0.0, h]), q, v, a, np.zeros((2, 4, 3)), np.zeros((2, 4), bool),
+                   np.full((2, 4), -1), "first_order_hold")
+    ct = continuous_check(robot, make_environment("flat"), tr)
+    assert ct["ct_max_configuration_defect"] < 1e-9, ct  # the motion lands on the second node
+    assert ct["ct_max_joint_position_excess"] == pytest.approx(speed * h / 4, rel=1e-6)
 
 
 def test_held_accelerations_with_semi_implicit_euler_nodes_miss_the_next_node(robot: RobotModel,

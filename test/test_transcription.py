@@ -77,6 +77,34 @@ def test_joint_velocity_rows_bound_the_whole_interval(problem) -> None:
         assert inside.any()
 
 
+def test_joint_position_rows_bound_the_whole_interval(problem) -> None:
+    """Under the first-order hold a joint's position is cubic over an interval; its inner Bernstein
+    coefficients are the ``position_between`` rows (scaled to [-1, 1] over the joint's range), and with
+    the nodes within the range the whole cubic lies within their hull."""
+    nlp, _, layout = problem
+    robot = load_robot("talos")
+    lower, upper = robot.q_lower[7:], robot.q_upper[7:]
+    centre, half = (lower + upper) / 2, (upper - lower) / 2
+    rng = np.random.default_rng(4)
+    x_value = rng.standard_normal(layout.n_x)
+    p_value = rng.uniform(0.05, 0.2, layout.n_p)
+    g = np.asarray(ca.Function("g", [nlp["x"], nlp["p"]], [nlp["g"]])(x_value, p_value)).ravel()
+    for k in range(layout.p_dt.shape[0]):
+        h = p_value[layout.p_dt[k]]
+        q0, v0, a0, a1 = (x_value[idx[k + i]][j] for idx, i, j in
+                          ((layout.joints, 0, slice(None)), (layout.velocity, 0, slice(6, None)),
+                           (layout.acceleration, 0, slice(6, None)), (layout.acceleration, 1, slice(6, None))))
+        inner = centre + half * g[layout.rows["position_between"][k]]  # (2, nj) in rad
+        np.testing.assert_allclose(inner[0], q0 + h / 3 * v0, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(inner[1], q0 + 2 * h / 3 * v0 + h * h / 6 * a0, rtol=1e-12, atol=1e-12)
+        q1 = q0 + h * v0 + h * h * (a0 / 3 + a1 / 6)  # where the integration rows put the next node
+        t = np.linspace(0.0, h, 201)[:, None]
+        path = q0 + v0 * t + a0 * t ** 2 / 2 + (a1 - a0) * t ** 3 / (6 * h)
+        coefficients = np.array([q0, inner[0], inner[1], q1])
+        assert np.all(path.max(axis=0) <= coefficients.max(axis=0) + 1e-12)
+        assert np.all(path.min(axis=0) >= coefficients.min(axis=0) - 1e-12)
+
+
 def test_assembly_sums_repeated_entries() -> None:
     """Entries named up to six times, in any order: the assembled matrix holds each position's sum."""
     rng = np.random.default_rng(5)

@@ -77,6 +77,7 @@ class _Samples:
     interval: np.ndarray  # (S,) interval index of each sample
     points: np.ndarray  # (S, P, 3) contact-point world positions (where the forces act)
     spheres: np.ndarray  # (S, C, 3) collision-sphere centres
+    joints: np.ndarray  # (S, nj) joint positions
     v: np.ndarray  # (S, nv)
     a: np.ndarray  # (S, nv)
     base_wrench: np.ndarray  # (S, 6) floating-base rows of RNEA with the interpolated forces
@@ -114,7 +115,8 @@ def _integrate_interval(kin: _Kinematics, trajectory: Trajectory, k: int, step_s
     a0, a1, f0, f1 = interval_controls(trajectory, k)
     tau = np.linspace(0.0, h, _substeps(h, step_s) + 1)
     v = trajectory.v[k] + velocity_increment(a0, a1, h, tau)
-    steps = np.diff(displacement(trajectory.v[k], a0, a1, h, tau), axis=0)
+    moved = displacement(trajectory.v[k], a0, a1, h, tau)
+    steps = np.diff(moved, axis=0)
     s = (tau / h)[:, None]
     acc = a0 + s * (a1 - a0)
     force = f0 + s[:, :, None] * (f1 - f0)
@@ -128,7 +130,8 @@ def _integrate_interval(kin: _Kinematics, trajectory: Trajectory, k: int, step_s
                                                                                force[j]))[:6].copy())
         points.append(kin.points())
         spheres.append(kin.sphere_centres())
-    return _Samples(np.full(len(tau), k), np.array(points), np.array(spheres), v, acc,
+    joints = trajectory.q[k, 7:] + moved[:, 6:]  # joints are Euclidean: no integration needed
+    return _Samples(np.full(len(tau), k), np.array(points), np.array(spheres), joints, v, acc,
                     np.array(wrenches), q[None], v[-1:])
 
 
@@ -222,7 +225,9 @@ def _max_and_p95(values: np.ndarray) -> tuple[float, float]:
 # (ct_* value, TrajOptSettings attribute of its limit): what a plan must meet between its nodes to be
 # feasible.
 CONTINUOUS_LIMITS = (("ct_max_stance_slip", "limit_stance_slip_m"), ("ct_max_penetration", "limit_penetration_m"),
-                     ("ct_max_node_defect", "limit_node_defect_m"), ("ct_base_force_residual_max", "limit_base_force_mg"))
+                     ("ct_max_node_defect", "limit_node_defect_m"),
+                     ("ct_base_force_residual_max", "limit_base_force_mg"),
+                     ("ct_max_joint_position_excess", "limit_joint_position_excess_rad"))
 
 
 def exceeded_limits(values: Mapping[str, Any], limits: Any) -> list[str]:
@@ -250,6 +255,7 @@ def continuous_check(robot: RobotModel, environment: Environment, trajectory: Tr
     base_defect, config_defect, velocity_defect = _node_defects(kin.model, samples, trajectory)
     limited = np.isfinite(robot.v_limit[6:]) & (robot.v_limit[6:] > 0)
     velocity_ratio = np.abs(samples.v[:, 6:][:, limited]) / robot.v_limit[6:][limited]
+    beyond_range = np.maximum(samples.joints - robot.q_upper[7:], robot.q_lower[7:] - samples.joints)
     return {"ct_interpolation": trajectory.control_interpolation, "ct_step_s": float(step_s),
             "ct_max_stance_slip": _stance_slip(samples, node_points, trajectory),
             "ct_max_penetration": _penetration(samples, robot, environment, trajectory),
@@ -259,4 +265,5 @@ def continuous_check(robot: RobotModel, environment: Environment, trajectory: Tr
             "ct_max_joint_velocity_defect": velocity_defect,
             "ct_max_touchdown_speed": _touchdown_speed(node_speeds, trajectory),
             "ct_worst_joint_velocity_ratio": float(velocity_ratio.max(initial=0.0)),
+            "ct_max_joint_position_excess": float(np.fmax(beyond_range, 0.0).max(initial=0.0)),
             "ct_max_joint_acceleration": float(np.abs(samples.a[:, 6:]).max(initial=0.0))}

@@ -123,11 +123,13 @@ class TrajOptSettings:
     # still peaks above that limit is optimised on with a tighter band (trajopt.tightened_band).
     midpoint_wrench_band: float = 0.09
     # A candidate counts as feasible only if its motion also holds between the nodes (integrated at 1 ms,
-    # core/continuous.py): stance slip, penetration and node defect (m), base force residual (m g).
+    # core/continuous.py): stance slip, penetration and node defect (m), base force residual (m g), joint
+    # positions past their range (rad; the position_between rows keep them within it up to the row tolerance).
     limit_stance_slip_m: float = 0.01
     limit_penetration_m: float = 0.01
     limit_node_defect_m: float = 0.01
     limit_base_force_mg: float = 0.1
+    limit_joint_position_excess_rad: float = 1e-3
     linear_solver: str = "mumps"
     mu_strategy: str = "adaptive"  # Ipopt barrier update: "adaptive" or "monotone"
     mu_init: float = 0.1
@@ -269,7 +271,8 @@ def validate_trajopt(t: TrajOptSettings) -> None:
     if not 0 < _finite(t.midpoint_wrench_band, "midpoint_wrench_band") <= 1:
         raise PlanningError(ErrorCode.INVALID_REQUEST, f"midpoint_wrench_band = {t.midpoint_wrench_band}; allowed "
                             "(0, 1] (m g; 0 would make the midpoint rows nearly dependent on the node rows)")
-    for name in ("limit_stance_slip_m", "limit_penetration_m", "limit_node_defect_m", "limit_base_force_mg"):
+    for name in ("limit_stance_slip_m", "limit_penetration_m", "limit_node_defect_m", "limit_base_force_mg",
+                 "limit_joint_position_excess_rad"):
         if _finite(getattr(t, name), name) <= 0:
             raise PlanningError(ErrorCode.INVALID_REQUEST, f"{name} must be > 0")
     if _finite(t.fixed_phase_dt, "fixed_phase_dt") <= 0:

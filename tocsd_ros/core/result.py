@@ -94,6 +94,7 @@ class PhysicsCheck:
     ct_max_joint_velocity_defect: float | None = None  # rad/s: max |v_j| gap at the next node
     ct_max_touchdown_speed: float | None = None  # m/s: contact-point speed at contact onset (impact)
     ct_worst_joint_velocity_ratio: float | None = None  # max |v_j| / velocity limit
+    ct_max_joint_position_excess: float | None = None  # rad: max distance of a joint past its range
     ct_max_joint_acceleration: float | None = None  # rad/s^2: max |a_j| (the URDF gives no limit)
 
     def as_dict(self) -> dict[str, float]:

@@ -39,6 +39,8 @@ not use get infinite bounds. Families:
   nodes alone miss by about 0.1 m g in between;
 - ``velocity_between`` (interval): the joint velocities' middle Bernstein coefficient over the interval
   against their limits (with the node velocities' bounds, the whole interval is within them);
+- ``position_between`` (interval): the joint positions' two inner Bernstein coefficients over the
+  interval, scaled to [-1, 1] over each joint's range (with the nodes' bounds, the whole cubic is in it);
 - ``clearance`` (node) and ``clearance_mid`` (interval midpoint), per body and surface: distance of a
   body (contact point, radius 0, or collision sphere) from a surface minus its radius; a solid
   surface (thickness > 0) is a box and the distance is its (smoothed) signed distance, a thin one is its
@@ -180,6 +182,8 @@ FAMILIES: tuple[ConstraintFamily, ...] = (
                      "floating-base dynamics at interval midpoints (squared force norm, moment)"),
     ConstraintFamily("velocity_between", "interval", ("joints",),
                      "joint velocity limits over the interval (middle Bernstein coefficient)"),
+    ConstraintFamily("position_between", "interval", (2, "joints"),
+                     "joint position limits over the interval (inner Bernstein coefficients)"),
     ConstraintFamily("goal_position", "last", (3,), "base reaches the goal"),
     ConstraintFamily("goal_rotation", "last", (3,), "final orientation"),
 )
@@ -338,6 +342,9 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     weight = robot.mass * robot.gravity
     effort = np.where(np.isfinite(robot.effort_limit[6:]), robot.effort_limit[6:], 1.0)
     joint_speed = np.where(np.isfinite(robot.v_limit[6:]), robot.v_limit[6:], 1.0)
+    limited = np.isfinite(robot.q_lower[7:]) & np.isfinite(robot.q_upper[7:])
+    range_centre = np.where(limited, (robot.q_lower[7:] + robot.q_upper[7:]) / 2, 0.0)
+    half_range = np.where(limited, (robot.q_upper[7:] - robot.q_lower[7:]) / 2, 1.0)
 
     def split_node(y: ca.SX) -> tuple[ca.SX, ...]:
         """base, joints, velocity, acceleration, forces (3 x P)."""
@@ -427,6 +434,12 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     # v_k, v_k + a_k h / 2 and v_k+1, and it stays within their hull. The nodes bound the outer two, this
     # row the middle one: the whole interval is within the limits (a midpoint row let it peak at 1.11 x).
     rows["velocity_between"] = (vel[6:] + h / 2 * acc[6:]) / joint_speed
+    # The position is cubic: q_k + v_k h s + a_k h^2 s^2 / 2 + (a_k+1 - a_k) h^2 s^3 / 6 for s in [0, 1].
+    # Its Bernstein coefficients are q_k, q_k + v_k h / 3, q_k + 2 v_k h / 3 + a_k h^2 / 6 and q_k+1;
+    # bounding the inner two keeps every instant within the range (committed plans went up to 3.3 deg
+    # past a limit between nodes that were within it).
+    inner = [joints + h / 3 * vel[6:], joints + 2 * h / 3 * vel[6:] + h * h / 6 * acc[6:]]
+    rows["position_between"] = ca.vertcat(*[(b - range_centre) / half_range for b in inner])
 
     def running(b_joints: ca.SX, b_vel: ca.SX, b_acc: ca.SX, b_force: ca.SX) -> ca.SX:
         return (weights[0] * ca.sumsqr(b_acc) + weights[1] * ca.sumsqr(b_force)
