@@ -516,14 +516,3 @@ def test_a_process_keeps_only_its_most_recent_solvers(robot: RobotModel, flat, m
     assert again.stats.build_time_s > 0.0
     assert again.stats.variables == first.stats.variables
     np.testing.assert_allclose(again.trajectory.q, first.trajectory.q, atol=1e-9)
-
-
-def test_joints_leaving_their_range_are_named_once() -> None:
-    """A joint whose position hull reaches RANGE_MARGIN of its range's ends on any interval (either inner
-    coefficient, either end) gets its rows bounded; one already bounded is not named again."""
-    rows = np.zeros((4, 2, 5))
-    rows[2, 1, 1] = -trajopt.RANGE_MARGIN  # at the margin below
-    rows[0, 0, 3] = 1.02  # past the upper end
-    rows[1, 0, 4] = 0.97  # inside the margin
-    assert trajopt.joints_leaving_range(rows, ()) == (1, 3)
-    assert trajopt.joints_leaving_range(rows, (3,)) == (1,)

@@ -399,7 +399,6 @@ class _PlanRun:
                 if retimed is not None:  # in place of a sample: the population keeps its size
                     population.discrete[0], population.continuous[0] = retimed
                     warm_starts[0] = {"x": self.best.warm_start.get("x"),
-                                      "range_joints": self.best.warm_start.get("range_joints", ()),
                                       "retimed_from": self.best.trajectory.schedule}
                 schedules = [decode_member(population.discrete[m], population.continuous[m], ee, self.leading,
                                            self.trailing) for m in range(len(population))]

@@ -41,7 +41,6 @@ import os
 import statistics
 import time
 from collections import OrderedDict
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -616,10 +615,8 @@ def clearance_active(robot: RobotModel, environment: Environment, home: np.ndarr
 
 
 def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoal, layout: Layout,
-                      nodes: CandidateNodes, midpoint_wrench_band: float,
-                      range_joints: Sequence[int] = ()) -> tuple[np.ndarray, np.ndarray]:
-    """Which rows a candidate uses (the others get infinite bounds) and their bounds, family by family;
-    ``range_joints``: the joints whose range is also held between the nodes (``position_between``)."""
+                      nodes: CandidateNodes, midpoint_wrench_band: float) -> tuple[np.ndarray, np.ndarray]:
+    """Which rows a candidate uses (the others get infinite bounds) and their bounds, family by family."""
     rows = layout.rows
     lbg, ubg = np.full(layout.n_g, -INF), np.full(layout.n_g, INF)
     n_s = len(environment.surfaces)
@@ -635,8 +632,8 @@ def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoa
     lbg[mid_moment], ubg[mid_moment] = -midpoint_wrench_band, midpoint_wrench_band
     speed_limited = np.isfinite(robot.v_limit[6:])
     lbg[rows["velocity_between"][:, speed_limited]], ubg[rows["velocity_between"][:, speed_limited]] = -1.0, 1.0
-    ranged = [j for j in range_joints if np.isfinite(robot.q_lower[7 + j]) and np.isfinite(robot.q_upper[7 + j])]
-    lbg[rows["position_between"][:, :, ranged]], ubg[rows["position_between"][:, :, ranged]] = -1.0, 1.0
+    ranged = rows["position_between"][:, :, np.isfinite(robot.q_lower[7:]) & np.isfinite(robot.q_upper[7:])]
+    lbg[ranged], ubg[ranged] = -1.0, 1.0
     limited = np.isfinite(robot.effort_limit[6:])
     lbg[rows["effort"][:, limited]], ubg[rows["effort"][:, limited]] = -1.0, 1.0
     cone = rows["cone"][nodes.per_point(nodes.force_free)]  # (n_active, 5)
@@ -739,9 +736,7 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
     base_par = PARAMETERIZATIONS[shape.parameterization]
     nodes = candidate_nodes(robot, environment, goal, schedule, intervals_for(schedule, settings))
     lbx, ubx = variable_bounds(robot, goal, layout, base_par, nodes)
-    range_joints = tuple(warm_start.get("range_joints", ())) if warm_start is not None else ()
-    lbg, ubg = constraint_bounds(robot, environment, goal, layout, nodes, settings.midpoint_wrench_band,
-                                 range_joints)
+    lbg, ubg = constraint_bounds(robot, environment, goal, layout, nodes, settings.midpoint_wrench_band)
     args = {"p": parameters(environment, settings, layout, shape, nodes), "lbx": lbx, "ubx": ubx,
             "lbg": lbg, "ubg": ubg}
     if warm_start is not None and warm_start.get("retimed_from") is not None and warm_start.get("x") is not None:
@@ -956,8 +951,7 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     trajectory = extract_trajectory(robot, environment, schedule, layout, PARAMETERIZATIONS[shape.parameterization],
                                     x, g, setup["nodes"])
     groups = _violated_groups(layout, g_mask, x_mask)
-    range_joints = tuple(warm_start.get("range_joints", ())) if warm_start is not None else ()
-    warm = {"x": x, "lam_x": lam_x, "lam_g": lam_g, "range_joints": range_joints}
+    warm = {"x": x, "lam_x": lam_x, "lam_g": lam_g}
     continuation = settings
     if violations == 0:
         between = continuous_check(robot, environment, trajectory)
@@ -965,8 +959,6 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
         if exceeded:  # feasible at the nodes only: not a motion a controller could follow
             groups, violations = {"continuous_time": len(exceeded)}, len(exceeded)
             continuation = tightened_band(settings, between["ct_base_force_residual_max"])
-            warm["range_joints"] = range_joints + joints_leaving_range(g[layout.rows["position_between"]],
-                                                                       range_joints)
     result = TrajOptResult(violations=violations, fitness=penalty * violations, violated_groups=groups,
                            stats=solve_stats, trajectory=trajectory, warm_start=warm)
     left = budget - solve_stats.iterations + settings.continuation_iterations
@@ -985,21 +977,6 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
                             settings.candidate_time_limit_s - solve_time, solve_stats, stop_when_feasible=near_miss)
         return more if more.violations < violations else dataclasses.replace(result, stats=more.stats)
     return result
-
-
-# A joint whose position's Bernstein hull over some interval comes this close to its range's ends (1 =
-# the end) gets its position_between rows bounded when the candidate is optimised on.
-RANGE_MARGIN = 0.98
-
-
-def joints_leaving_range(position_rows: np.ndarray, already: Sequence[int]) -> tuple[int, ...]:
-    """Joints (not in ``already``) whose scaled ``position_between`` values (K, 2, nj) reach RANGE_MARGIN.
-
-    Their rows are bounded only for candidates whose motion needs them: a joint's range is held at the
-    nodes by its variable bounds, and bounding every joint's rows over every interval from the start
-    cost 10-20 % an iteration and 24 MB (a handrail candidate: 4 224 rows more than its 14 400)."""
-    near = np.nonzero((np.abs(position_rows) >= RANGE_MARGIN).any(axis=(0, 1)))[0]
-    return tuple(int(j) for j in near if int(j) not in already)
 
 
 BAND_SAFETY = 0.8
