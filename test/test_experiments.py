@@ -140,10 +140,13 @@ CONTINUOUS_LIMITS = {"ct_max_stance_slip": 0.01, "ct_max_penetration": 0.01, "ct
                      "ct_base_force_residual_max": 0.1}
 
 
+JOINT_RANGE_EXCESS_RAD = 1e-3
+
+
 def test_committed_runs_hold_between_the_nodes_and_regenerate_the_report(tmp_path: Path) -> None:
     runs = sorted((COMMITTED / "runs").rglob("*.json"))
     assert runs, "docs/results/runs holds the committed experiment runs"
-    failures = []
+    failures, ranged_runs = [], 0
     for path in runs:
         summary = json.loads(path.read_text())
         if not summary["feasible"]:
@@ -153,7 +156,14 @@ def test_committed_runs_hold_between_the_nodes_and_regenerate_the_report(tmp_pat
         for limits in (NODE_LIMITS, CONTINUOUS_LIMITS):
             failures += [f"{path.relative_to(COMMITTED)}: {k} = {check[k]:.4g} > {v}"
                          for k, v in limits.items() if check[k] > v]
+        # runs recorded since joint ranges are held between the nodes (82b6255) report how far a joint
+        # went past its range; the earlier ones do not have the figure
+        excess = check.get("ct_max_joint_position_excess")
+        if excess is not None and excess > JOINT_RANGE_EXCESS_RAD:
+            failures.append(f"{path.relative_to(COMMITTED)}: ct_max_joint_position_excess = {excess:.4g} rad")
+        ranged_runs += excess is not None
     assert not failures, "\n".join(failures)
+    assert ranged_runs >= 9  # the handrails set's feasible runs at least
     docs = tmp_path / "docs"
     assert bench_report([str(COMMITTED / "runs"), "--docs", str(docs)]) == 0
     committed = (COMMITTED / "README.md").read_text()
