@@ -116,6 +116,25 @@ def test_min_time_returns_a_feasible_plan_over_shorter_infeasible_ones(monkeypat
     assert result.objective_value == pytest.approx(min(duration(c) for c in result.candidates if c.violations == 0))
 
 
+def test_a_first_compile_does_not_count_against_the_time_limit(monkeypatch) -> None:
+    """A fresh machine compiles the derivatives before the first candidate (Talos: minutes of gcc); the
+    request's time limit is for the search, so it starts after that, and the result says how long it took."""
+    import time
+
+    def slow_compile(*args) -> bool:
+        time.sleep(1.5)
+        return True
+
+    monkeypatch.setattr(planner_module, "ensure_compiled", slow_compile)
+    monkeypatch.setattr(planner_module, "physics_check", lambda *args: None)
+    request = request_for_scenario("flat", {"search": {"population_size": 6, "elites": 3, "max_iterations": 2,
+                                                       "free_phases": 3, "seed": 4, "time_limit": 1.0}})
+    result = Planner(CheapExecutor()).plan(request)
+    assert result.code is ErrorCode.SUCCESS and result.evaluations >= 1, result.message
+    assert result.compile_time_s >= 1.5 and result.planning_time >= result.compile_time_s
+    assert result.summary()["compile_time_s"] == result.compile_time_s
+
+
 def test_polish_that_breaks_the_plan_is_dropped(monkeypatch) -> None:
     result, _ = plan(monkeypatch, "min_time", polish=True)
     assert result.polish["violations_after"] == 7 and result.polish["kept"] is False

@@ -99,7 +99,8 @@ def run_plan(args: argparse.Namespace) -> int:
         figures = render_plan(result, request.environment, load_robot(request.scenario.robot), out)
         print(f"figures: {', '.join(p.name for p in figures)}")
     print(f"{result.code.name}: {result.message}")
-    print(f"feasible={result.feasible} violations={result.violations} wall_time={result.planning_time:.1f}s "
+    compiled = f" (of which {result.compile_time_s:.1f}s compiling)" if result.compile_time_s else ""
+    print(f"feasible={result.feasible} violations={result.violations} wall_time={result.planning_time:.1f}s{compiled} "
           f"cem_iterations={result.cem_iterations} evaluations={result.evaluations} objective={result.objective}"
           f" value={result.objective_value} -> {out / 'summary.json'}")
     worker_peak = result.worker_peak_rss_mb

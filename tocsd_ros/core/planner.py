@@ -136,6 +136,9 @@ class PlanResult:
     objective_value: float | None = None  # of the returned plan (see Progress.best_objective)
     # (elapsed s, evaluations, objective value) each time the kept plan's objective value improved
     objective_history: list[tuple[float, int, float]] = field(default_factory=list)
+    # s of planning_time spent compiling derivatives this machine had not compiled yet (once per machine
+    # and formulation): not counted against the search's time limit
+    compile_time_s: float = 0.0
 
     @property
     def worker_peak_rss_mb(self) -> float | None:
@@ -154,7 +157,7 @@ class PlanResult:
                 "contact_sequence": self.schedule, "seed": self.seed, "scenario": self.scenario,
                 "best_violations_per_iteration": self.best_violations_per_iteration,
                 "physics_check": self.physics.as_dict() if self.physics else None, "polish": self.polish,
-                "worker_peak_rss_mb": self.worker_peak_rss_mb,
+                "worker_peak_rss_mb": self.worker_peak_rss_mb, "compile_time_s": self.compile_time_s,
                 "candidates": [c.__dict__ for c in self.candidates]}
 
 
@@ -272,15 +275,21 @@ class _PlanRun:
         self.best_per_iteration: list[int] = []
         self.iteration = 0
         self.stop_reason: ErrorCode | None = None
+        self.compile_time_s = 0.0
 
     # --- stopping
     def _stop_requested(self) -> bool:
         if self.stop_reason is None:
             if self.should_cancel():
                 self.stop_reason = ErrorCode.CANCELLED
-            elif self.search.time_limit > 0 and time.monotonic() - self.start > self.search.time_limit:
+            elif self.search.time_limit > 0 and self._search_time() > self.search.time_limit:
                 self.stop_reason = ErrorCode.TIMEOUT
         return self.stop_reason is not None
+
+    def _search_time(self) -> float:
+        """Seconds since the request, without a first compile on this machine: a 240 s limit would
+        otherwise expire inside Talos's 5 minutes of gcc before any candidate was solved."""
+        return time.monotonic() - self.start - self.compile_time_s
 
     # --- progress
     @property
@@ -379,7 +388,9 @@ class _PlanRun:
             raise PlanningError(ErrorCode.INVALID_REQUEST, f"none of the allowed contact codes {list(s.allowed_codes)} "
                                 "can be realised: some end-effector in each has no surface it may touch")
         check_start_clearance(self.robot, self.request.environment, self.leading[0] if self.leading else None)
-        ensure_compiled(self.robot, self.request.environment, self.scenario.trajopt)
+        started = time.monotonic()
+        if ensure_compiled(self.robot, self.request.environment, self.scenario.trajopt):
+            self.compile_time_s = time.monotonic() - started
         if s.free_phases == 0:
             self.iteration = 1
             self._evaluate([self.leading + self.trailing])
@@ -493,4 +504,4 @@ class _PlanRun:
             evaluations=len(self.candidates), best_violations_per_iteration=self.best_per_iteration,
             candidates=self.candidates, physics=physics, seed=self.seed, scenario=self.scenario.name, polish=polish,
             objective=self.objective.name, objective_value=self.best_objective(),
-            objective_history=self.objective_history)
+            objective_history=self.objective_history, compile_time_s=self.compile_time_s)

@@ -339,18 +339,20 @@ def shape_for(robot: RobotModel, environment: Environment, schedule: ContactSche
                         surface_slots(environment))
 
 
-def ensure_compiled(robot: RobotModel, environment: Environment, settings: TrajOptSettings) -> None:
+def ensure_compiled(robot: RobotModel, environment: Environment, settings: TrajOptSettings) -> bool:
     """Compile the derivatives this environment's problems use here, in the caller's process, unless this
     machine already has: a worker compiling inside a candidate runs into the candidate timeout (a fresh
     machine needs minutes of gcc for Talos), is killed and replaced, and the next one starts over. The
     per-interval functions do not depend on the number of intervals, so a one-interval problem compiles
-    them; once compiled, this is a cache lookup (``codegen.cached_derivatives``)."""
+    them; once compiled, this is a cache lookup (``codegen.cached_derivatives``). True if it compiled."""
     if not settings.compile_derivatives:
-        return
+        return False
     shape = ProblemShape(robot.name, settings.parameterization, 1, surface_slots(environment))
-    if not is_cached(formulation_key(robot, sizes_for(robot, shape), PARAMETERIZATIONS[shape.parameterization])):
-        build_nlp(robot, shape, cached_derivatives)
-        release_freed_memory()
+    if is_cached(formulation_key(robot, sizes_for(robot, shape), PARAMETERIZATIONS[shape.parameterization])):
+        return False
+    build_nlp(robot, shape, cached_derivatives)
+    release_freed_memory()
+    return True
 
 
 def assign_surfaces(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
