@@ -356,8 +356,12 @@ def test_rows_without_a_bound_are_left_out_of_the_solver(walk_tangent: TrajOptRe
     # the swing foot's contact rows and the hands' rows are unbounded in this walk
     assert walk_tangent.stats.solver_rows < 0.8 * walk_tangent.stats.constraints
     assert all_rows.stats.status == walk_tangent.stats.status == "Solve_Succeeded"
-    # m, rad: a flat optimum (measured: 1.1e-3 apart at most, in the grippers' finger joints)
-    np.testing.assert_allclose(walk_tangent.trajectory.q, all_rows.trajectory.q, atol=2e-3)
+    # m, rad: a flat optimum. The grippers' finger joints see only the posture cost: 2.6e-3 apart since
+    # joint ranges are rows too (1.1e-3 before); everything else within 2e-3.
+    fingers = [7 + j for j, name in enumerate(robot.joint_names) if name.startswith("gripper_")]
+    others = np.setdiff1d(np.arange(robot.model.nq), fingers)
+    np.testing.assert_allclose(walk_tangent.trajectory.q[:, others], all_rows.trajectory.q[:, others], atol=2e-3)
+    np.testing.assert_allclose(walk_tangent.trajectory.q[:, fingers], all_rows.trajectory.q[:, fingers], atol=5e-3)
     # N: the net force per node; each foot's may differ by an internal force the cost barely sees (measured
     # 0.62 N sideways between the two feet at one node)
     np.testing.assert_allclose(walk_tangent.trajectory.forces.sum(axis=1), all_rows.trajectory.forces.sum(axis=1),
