@@ -271,8 +271,8 @@ def validate_trajopt(t: TrajOptSettings) -> None:
     if not 0 < _finite(t.midpoint_wrench_band, "midpoint_wrench_band") <= 1:
         raise PlanningError(ErrorCode.INVALID_REQUEST, f"midpoint_wrench_band = {t.midpoint_wrench_band}; allowed "
                             "(0, 1] (m g; 0 would make the midpoint rows nearly dependent on the node rows)")
-    for name in ("limit_stance_slip_m", "limit_penetration_m", "limit_node_defect_m", "limit_base_force_mg",
-                 "limit_joint_position_excess_rad"):
+    # every limit_* field (those continuous.CONTINUOUS_LIMITS names), so a new one cannot be left unchecked
+    for name in (f.name for f in dataclasses.fields(t) if f.name.startswith("limit_")):
         if _finite(getattr(t, name), name) <= 0:
             raise PlanningError(ErrorCode.INVALID_REQUEST, f"{name} must be > 0")
     if _finite(t.fixed_phase_dt, "fixed_phase_dt") <= 0:
