@@ -80,7 +80,7 @@ def test_message_fields():
         'plan_id': 'string', 'iteration': 'uint32', 'evaluated': 'uint32',
         'best_violations': 'int32', 'best_fitness': 'double', 'feasible_found': 'boolean',
         'elapsed': 'double', 'best_contact_sequence': 'sequence<tocsd_msgs/ContactPhase>',
-        'objective': 'string', 'best_objective': 'double'}
+        'objective': 'string', 'best_objective': 'double', 'stage': 'string'}
 
 
 def test_service_and_action_definitions():

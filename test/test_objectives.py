@@ -121,7 +121,8 @@ def test_a_first_compile_does_not_count_against_the_time_limit(monkeypatch) -> N
     request's time limit is for the search, so it starts after that, and the result says how long it took."""
     import time
 
-    def slow_compile(*args) -> bool:
+    def slow_compile(*args, on_compile) -> bool:
+        on_compile()
         time.sleep(1.5)
         return True
 
@@ -129,10 +130,14 @@ def test_a_first_compile_does_not_count_against_the_time_limit(monkeypatch) -> N
     monkeypatch.setattr(planner_module, "physics_check", lambda *args: None)
     request = request_for_scenario("flat", {"search": {"population_size": 6, "elites": 3, "max_iterations": 2,
                                                        "free_phases": 3, "seed": 4, "time_limit": 1.0}})
-    result = Planner(CheapExecutor()).plan(request)
+    reports = []
+    result = Planner(CheapExecutor()).plan(request, on_progress=reports.append)
     assert result.code is ErrorCode.SUCCESS and result.evaluations >= 1, result.message
     assert result.compile_time_s >= 1.5 and result.planning_time >= result.compile_time_s
     assert result.summary()["compile_time_s"] == result.compile_time_s
+    # the first report says the run is compiling, before any candidate; every later one that it searches
+    assert reports[0].stage == "compiling" and reports[0].evaluated == 0
+    assert len(reports) > 1 and all(r.stage == "searching" for r in reports[1:])
 
 
 def test_polish_that_breaks_the_plan_is_dropped(monkeypatch) -> None:
@@ -238,6 +243,9 @@ def test_progress_message_carries_the_objective_value() -> None:
     assert (msg.objective, msg.best_objective, msg.feasible_found) == ("min_time", 4.2, True)
     progress.best_objective = None  # nothing feasible yet
     assert progress_msg(progress).best_objective == -1.0
+    assert msg.stage == "searching"
+    progress.stage = "compiling"
+    assert progress_msg(progress).stage == "compiling"
 
 
 def test_custom_requests_derive_free_phases_and_duration_from_the_task() -> None:

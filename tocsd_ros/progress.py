@@ -7,7 +7,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from tocsd_ros.core.params import SearchSettings
-from tocsd_ros.core.planner import Progress as PlanProgress
+from tocsd_ros.core.planner import STAGE_COMPILING, Progress as PlanProgress
 
 
 def objective_text(progress: PlanProgress) -> str:
@@ -40,6 +40,11 @@ class ProgressDisplay:
         self.bar.__exit__(*exc)
 
     def update(self, progress: PlanProgress) -> None:
+        if progress.stage == STAGE_COMPILING:
+            if self.enabled:
+                self.console.log("compiling this robot's derivatives (once a machine, minutes of gcc; "
+                                 "not counted against the time limit)")
+            return
         best = progress.best_violations if progress.best_violations >= 0 else "-"
         self.bar.update(self.task, completed=progress.evaluated, iteration=progress.iteration, best=best,
                         objective=objective_text(progress))

@@ -112,6 +112,13 @@ class Progress:
     # Objective value of the plan kept so far (feasibility: its violations; min_time: its duration in s;
     # min_effort: its integrated squared torque): for min_time / min_effort only once one is feasible.
     best_objective: float | None = None
+    stage: str = "searching"  # STAGE_COMPILING or STAGE_SEARCHING
+
+
+# What a run is doing when it reports: building this robot's derivatives (once a machine; minutes of gcc
+# for Talos, not counted against the time limit), or evaluating candidates.
+STAGE_COMPILING = "compiling"
+STAGE_SEARCHING = "searching"
 
 
 @dataclass
@@ -301,7 +308,7 @@ class _PlanRun:
             return None
         return self.objective.value(self.best.violations, self.best.trajectory)
 
-    def _report(self, last: CandidateRecord | None = None) -> None:
+    def _report(self, last: CandidateRecord | None = None, stage: str = STAGE_SEARCHING) -> None:
         if self.on_progress is None:
             return
         self.on_progress(Progress(
@@ -310,7 +317,7 @@ class _PlanRun:
             best_fitness=float(self.best_fitness) if self.best else 0.0,
             feasible_found=self.feasible_found, elapsed=time.monotonic() - self.start,
             best_schedule=schedule_to_dicts(self.best.trajectory.schedule) if self.best else [],
-            last_candidate=last, objective=self.objective.name, best_objective=self.best_objective()))
+            last_candidate=last, objective=self.objective.name, best_objective=self.best_objective(), stage=stage))
 
     def _payload(self, schedule: ContactSchedule, max_iterations: int | None = None,
                  warm_start: dict | None = None, polish: bool = False) -> CandidatePayload:
@@ -389,7 +396,8 @@ class _PlanRun:
                                 "can be realised: some end-effector in each has no surface it may touch")
         check_start_clearance(self.robot, self.request.environment, self.leading[0] if self.leading else None)
         started = time.monotonic()
-        if ensure_compiled(self.robot, self.request.environment, self.scenario.trajopt):
+        if ensure_compiled(self.robot, self.request.environment, self.scenario.trajopt,
+                           on_compile=lambda: self._report(stage=STAGE_COMPILING)):
             self.compile_time_s = time.monotonic() - started
         if s.free_phases == 0:
             self.iteration = 1

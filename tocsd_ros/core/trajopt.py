@@ -42,6 +42,7 @@ import statistics
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from typing import Callable
 
 import casadi as ca
 import numpy as np
@@ -338,17 +339,21 @@ def shape_for(robot: RobotModel, environment: Environment, schedule: ContactSche
                         surface_slots(environment))
 
 
-def ensure_compiled(robot: RobotModel, environment: Environment, settings: TrajOptSettings) -> bool:
+def ensure_compiled(robot: RobotModel, environment: Environment, settings: TrajOptSettings,
+                    on_compile: Callable[[], None] | None = None) -> bool:
     """Compile the derivatives this environment's problems use here, in the caller's process, unless this
     machine already has: a worker compiling inside a candidate runs into the candidate timeout (a fresh
     machine needs minutes of gcc for Talos), is killed and replaced, and the next one starts over. The
     per-interval functions do not depend on the number of intervals, so a one-interval problem compiles
-    them; once compiled, this is a cache lookup (``codegen.cached_derivatives``). True if it compiled."""
+    them; once compiled, this is a cache lookup (``codegen.cached_derivatives``). ``on_compile`` is called
+    before a compile starts (progress reports say so). True if it compiled."""
     if not settings.compile_derivatives:
         return False
     shape = ProblemShape(robot.name, settings.parameterization, 1, surface_slots(environment))
     if is_cached(formulation_key(robot, sizes_for(robot, shape), PARAMETERIZATIONS[shape.parameterization])):
         return False
+    if on_compile is not None:
+        on_compile()
     build_nlp(robot, shape, cached_derivatives)
     release_freed_memory()
     return True

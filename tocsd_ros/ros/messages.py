@@ -192,7 +192,8 @@ def progress_dict(progress: Progress) -> dict:
             "best_violations": int(progress.best_violations), "best_fitness": float(progress.best_fitness),
             "feasible_found": bool(progress.feasible_found), "elapsed": float(progress.elapsed),
             "best_contact_sequence": contact_phase_dicts(progress.best_schedule), "objective": progress.objective,
-            "best_objective": -1.0 if progress.best_objective is None else float(progress.best_objective)}
+            "best_objective": -1.0 if progress.best_objective is None else float(progress.best_objective),
+            "stage": progress.stage}
 
 
 def response_dict(result: PlanResult | None, code: ErrorCode, message: str, plan_id: str = "",

@@ -15,3 +15,6 @@ ContactPhase[] best_contact_sequence
 # joint torque [N^2 m^2 s]. -1 = none yet (min_time / min_effort: no feasible plan yet).
 string objective
 float64 best_objective
+# What the run is doing: "compiling" (building the robot's derivatives, once a machine: minutes of gcc
+# for Talos, not counted against the time limit) or "searching" (evaluating candidates).
+string stage
