@@ -97,6 +97,12 @@ class CandidateRecord:
     peak_rss_mb: float | None = None  # the solving worker's resident-memory high-water mark after it
 
 
+# What a run is doing when it reports: building this robot's derivatives (once a machine; minutes of gcc
+# for Talos, not counted against the time limit), or evaluating candidates.
+STAGE_COMPILING = "compiling"
+STAGE_SEARCHING = "searching"
+
+
 @dataclass
 class Progress:
     plan_id: str
@@ -112,13 +118,7 @@ class Progress:
     # Objective value of the plan kept so far (feasibility: its violations; min_time: its duration in s;
     # min_effort: its integrated squared torque): for min_time / min_effort only once one is feasible.
     best_objective: float | None = None
-    stage: str = "searching"  # STAGE_COMPILING or STAGE_SEARCHING
-
-
-# What a run is doing when it reports: building this robot's derivatives (once a machine; minutes of gcc
-# for Talos, not counted against the time limit), or evaluating candidates.
-STAGE_COMPILING = "compiling"
-STAGE_SEARCHING = "searching"
+    stage: str = STAGE_SEARCHING  # or STAGE_COMPILING
 
 
 @dataclass
