@@ -8,12 +8,13 @@ from typing import Callable, Sequence
 def bench_main(argv: Sequence[str]) -> int:
     from .load import bench_load, bench_shutdown
     from .pool import bench_pool
+    from .stage_ocp import bench_stage_ocp
     from .support import bench_support
     from .trajopt import bench_trajopt
 
     commands: dict[str, Callable[[Sequence[str]], int]] = {"trajopt": bench_trajopt, "pool": bench_pool,
                                                            "load": bench_load, "shutdown": bench_shutdown,
-                                                           "support": bench_support}
+                                                           "support": bench_support, "stage-ocp": bench_stage_ocp}
     try:
         from .experiments import bench_experiments, bench_report
 
