@@ -168,6 +168,74 @@ def test_min_effort_keeps_the_least_effort_feasible_plan(monkeypatch) -> None:
     assert best.fitness == pytest.approx(-10 * result.objective_value / (result.objective_value + 1e5))
 
 
+class NearMissExecutor(SerialExecutor):
+    """Every sampled candidate ends ``violations`` rows short; a warm-started solve (the final
+    continuation: it continues the best candidate's iterate) ends with ``continued`` rows."""
+
+    def __init__(self, violations: int, continued: int) -> None:
+        super().__init__()
+        self.violations, self.continued, self.payloads = violations, continued, []
+
+    def evaluate(self, fn, payloads, on_result=None, should_stop=None, should_interrupt=None):
+        def evaluation(payload) -> TrajOptResult:
+            self.payloads.append(payload)
+            n = self.continued if payload.warm_start is not None else self.violations
+            stats = SolveStats("fake", 1, 0.0, 0.0, 0.0, 0.0, 0, 0, 0)
+            return TrajOptResult(n, payload.penalty * n, {"touchdown": n} if n else {}, stats,
+                                 fake_trajectory(payload.schedule, 10.0), {"x": np.full(3, float(n))})
+        return super().evaluate(evaluation, payloads, on_result, should_stop, should_interrupt)
+
+
+def plan_near_miss(monkeypatch, violations: int, continued: int, **trajopt):
+    monkeypatch.setattr(planner_module, "physics_check", lambda *args: None)
+    request = request_for_scenario("flat", {"search": {"population_size": 4, "elites": 2, "max_iterations": 2,
+                                                       "free_phases": 3, "seed": 4, "time_limit": 0},
+                                            "trajopt": trajopt})
+    executor = NearMissExecutor(violations, continued)
+    progress: list[Progress] = []
+    return Planner(executor).plan(request, on_progress=progress.append), executor, progress
+
+
+def test_a_search_without_a_feasible_plan_continues_its_best_near_miss(monkeypatch) -> None:
+    result, executor, progress = plan_near_miss(monkeypatch, 2, 0)
+    searched, final = executor.payloads[:-1], executor.payloads[-1]
+    assert len(searched) == 8 and all(p.warm_start is None for p in searched)
+    # the best candidate (ties: the first) goes on from its own iterate, with the final budget
+    assert final.warm_start["x"].tolist() == [2.0, 2.0, 2.0] and final.stop_when_feasible
+    assert final.schedule == searched[0].schedule and final.max_iterations == 150
+    # its time limit: the candidates' scaled to that budget (180 s per 50 iterations)
+    assert final.time_limit_s == pytest.approx(180.0 * 150 / 50)
+    assert result.feasible and result.code is ErrorCode.SUCCESS and result.evaluations == 8
+    assert result.final_continuation == {"violations_before": 2, "violations_after": 0, "fitness_before": -20.0,
+                                         "fitness_after": 0.0, "kept": True, "iterations": 1, "status": "fake",
+                                         "solve_time_s": 0.0, "peak_rss_mb": 0}
+    assert result.message == "feasible plan found by the final continuation of the search's best candidate"
+    assert result.summary()["final_continuation"]["kept"]
+    continuing = [p for p in progress if p.stage == "continuing"]
+    assert len(continuing) == 1 and continuing[0].best_violations == 2 and not continuing[0].feasible_found
+    assert progress[-1].feasible_found and progress[-1].stage == "searching"
+
+
+def test_a_final_continuation_that_ends_worse_is_not_kept(monkeypatch) -> None:
+    result, _, _ = plan_near_miss(monkeypatch, 2, 5)
+    assert result.code is ErrorCode.NO_FEASIBLE_PLAN and result.violations == 2
+    assert result.final_continuation["violations_after"] == 5 and result.final_continuation["kept"] is False
+
+
+@pytest.mark.parametrize("violations, iterations", [(101, 150), (2, 0)])
+def test_no_final_continuation_far_from_feasible_or_when_switched_off(monkeypatch, violations: int,
+                                                                     iterations: int) -> None:
+    # beyond near_miss_violations (100) the candidate is not a near miss; 0 iterations: switched off
+    result, executor, _ = plan_near_miss(monkeypatch, violations, 0, final_continuation_iterations=iterations)
+    assert len(executor.payloads) == 8 and result.final_continuation is None
+    assert result.code is ErrorCode.NO_FEASIBLE_PLAN
+
+
+def test_a_feasible_search_is_not_continued(monkeypatch) -> None:
+    result, executor, _ = plan_near_miss(monkeypatch, 0, 0)
+    assert result.feasible and result.final_continuation is None and len(executor.payloads) == 1
+
+
 def test_integrated_squared_torque_is_exact_for_linear_torques() -> None:
     traj = fake_trajectory((planner_module.Phase(("left_foot",), 1.0), planner_module.Phase(("left_foot",), 2.0)), 0.0)
     traj.tau[:, 6:] = 0.0

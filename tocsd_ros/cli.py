@@ -99,6 +99,13 @@ def run_plan(args: argparse.Namespace) -> int:
         figures = render_plan(result, request.environment, load_robot(request.scenario.robot), out)
         print(f"figures: {', '.join(p.name for p in figures)}")
     print(f"{result.code.name}: {result.message}")
+    final = result.final_continuation
+    if final and "failure" not in final:
+        print(f"final continuation of the best candidate: {final['violations_before']} -> {final['violations_after']} "
+              f"violations in {final['iterations']} iterations ({final['solve_time_s']:.1f} s)"
+              + ("" if final["kept"] else ", not kept"))
+    elif final:
+        print(f"final continuation of the best candidate failed: {final['failure']}")
     compiled = f" (of which {result.compile_time_s:.1f}s compiling)" if result.compile_time_s else ""
     print(f"feasible={result.feasible} violations={result.violations} wall_time={result.planning_time:.1f}s{compiled} "
           f"cem_iterations={result.cem_iterations} evaluations={result.evaluations} objective={result.objective}"
@@ -116,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="tocsd", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     _plan_parser(sub)
-    for name, text in (("bench", "benchmarks: trajopt, pool, experiments, report, load, shutdown, support"),
+    for name, text in (("bench", "benchmarks: trajopt, stage-ocp, pool, experiments, report, load, shutdown, support"),
                        ("replay", "republish a recorded plan (.mcap) on ROS 2 topics"),
                        ("render", "figures and HTML animation from a recorded plan (.mcap)"),
                        ("recover", "rewrite a .mcap.partial left by a killed run as a valid, indexed .mcap"),

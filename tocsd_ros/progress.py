@@ -7,7 +7,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from tocsd_ros.core.params import SearchSettings
-from tocsd_ros.core.planner import STAGE_COMPILING, Progress as PlanProgress
+from tocsd_ros.core.planner import STAGE_COMPILING, STAGE_CONTINUING, Progress as PlanProgress
 
 
 def objective_text(progress: PlanProgress) -> str:
@@ -44,6 +44,11 @@ class ProgressDisplay:
             if self.enabled:
                 self.console.log("compiling this robot's derivatives (once a machine, minutes of gcc; "
                                  "not counted against the time limit)")
+            return
+        if progress.stage == STAGE_CONTINUING:
+            if self.enabled:
+                self.console.log(f"no feasible candidate; optimising the best one on ({progress.best_violations} "
+                                 "violations)")
             return
         best = progress.best_violations if progress.best_violations >= 0 else "-"
         self.bar.update(self.task, completed=progress.evaluated, iteration=progress.iteration, best=best,

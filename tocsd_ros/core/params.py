@@ -83,6 +83,11 @@ class TrajOptSettings:
     # on, stopping at its first feasible iterate. The counts at the budget are bimodal: of 278 candidates
     # of the 2026-12 handrail and chimney rounds, 0 (3), 1, 1, 66, then 1 123 and more.
     near_miss_violations: int = 100
+    # A search that ends without a feasible plan optimises its best candidate on from its last iterate
+    # when that candidate is a near miss, for up to this many iterations, stopping at its first feasible
+    # iterate (planner: the final continuation); 0 = never. Measured: the handrails set's seed 1 (the
+    # `make plan` seed) ended its 40 candidates 2 rows short after 100 iterations, feasible 113 later.
+    final_continuation_iterations: int = 150
     # The polish only improves a feasible plan; bound what it may cost. 60 s: 20 s was about 25 iterations
     # on one machine and 10 on a 2.3x slower one, where a flat-ground polish then ended infeasible.
     polish_time_limit_s: float = 60.0
@@ -243,6 +248,10 @@ def validate_trajopt(t: TrajOptSettings) -> None:
     if not 0 <= t.continuation_iterations <= MAX_SOLVER_ITERATIONS:
         raise PlanningError(ErrorCode.INVALID_REQUEST, f"continuation_iterations = {t.continuation_iterations}; "
                             f"allowed 0..{MAX_SOLVER_ITERATIONS}")
+    if not 0 <= t.final_continuation_iterations <= MAX_SOLVER_ITERATIONS:
+        raise PlanningError(ErrorCode.INVALID_REQUEST,
+                            f"final_continuation_iterations = {t.final_continuation_iterations}; "
+                            f"allowed 0..{MAX_SOLVER_ITERATIONS} (0: no final continuation)")
     if t.near_miss_violations < 0:
         raise PlanningError(ErrorCode.INVALID_REQUEST, f"near_miss_violations = {t.near_miss_violations}; "
                             "allowed >= 0 (0: no near-miss continuation)")

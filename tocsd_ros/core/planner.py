@@ -8,12 +8,14 @@ member; ``min_time`` / ``min_effort`` run all iterations (or to the time limit) 
 feasible plan so far (an anytime planner: every progress report carries its objective value); under
 ``min_time`` one member of every population after the first feasible plan is that plan retimed (its
 schedule with shorter free phases, warm-started from its solution: CEM-MD alone rarely samples a
-shorter feasible sequence within its budget). The kept plan is then re-solved, warm-started from its
-own solution with a larger budget (kept only if it ranks at least as well), and re-checked with
-Pinocchio.
+shorter feasible sequence within its budget). A search that ends without a feasible plan optimises its
+best candidate on when that one is a near miss (the final continuation). The kept plan is then re-solved,
+warm-started from its own solution with a larger budget (kept only if it ranks at least as well), and
+re-checked with Pinocchio.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -98,9 +100,11 @@ class CandidateRecord:
 
 
 # What a run is doing when it reports: building this robot's derivatives (once a machine; minutes of gcc
-# for Talos, not counted against the time limit), or evaluating candidates.
+# for Talos, not counted against the time limit), evaluating candidates, or, the search over without a
+# feasible plan, optimising its best near miss on (the final continuation).
 STAGE_COMPILING = "compiling"
 STAGE_SEARCHING = "searching"
+STAGE_CONTINUING = "continuing"
 
 
 @dataclass
@@ -118,7 +122,7 @@ class Progress:
     # Objective value of the plan kept so far (feasibility: its violations; min_time: its duration in s;
     # min_effort: its integrated squared torque): for min_time / min_effort only once one is feasible.
     best_objective: float | None = None
-    stage: str = STAGE_SEARCHING  # or STAGE_COMPILING
+    stage: str = STAGE_SEARCHING  # or STAGE_COMPILING, STAGE_CONTINUING
 
 
 @dataclass
@@ -139,6 +143,7 @@ class PlanResult:
     seed: int
     scenario: str
     polish: dict | None = None
+    final_continuation: dict | None = None  # what the final continuation did (None: it did not run)
     objective: str = "feasibility"
     objective_value: float | None = None  # of the returned plan (see Progress.best_objective)
     # (elapsed s, evaluations, objective value) each time the kept plan's objective value improved
@@ -151,8 +156,8 @@ class PlanResult:
     def worker_peak_rss_mb(self) -> float | None:
         """The largest resident-memory high-water mark a solving worker reported (None: none solved)."""
         peaks = [c.peak_rss_mb for c in self.candidates if c.peak_rss_mb is not None]
-        if self.polish and self.polish.get("peak_rss_mb") is not None:
-            peaks.append(self.polish["peak_rss_mb"])
+        peaks += [extra["peak_rss_mb"] for extra in (self.polish, self.final_continuation)
+                  if extra and extra.get("peak_rss_mb") is not None]
         return max(peaks, default=None)
 
     def summary(self) -> dict:
@@ -164,6 +169,7 @@ class PlanResult:
                 "contact_sequence": self.schedule, "seed": self.seed, "scenario": self.scenario,
                 "best_violations_per_iteration": self.best_violations_per_iteration,
                 "physics_check": self.physics.as_dict() if self.physics else None, "polish": self.polish,
+                "final_continuation": self.final_continuation,
                 "worker_peak_rss_mb": self.worker_peak_rss_mb, "compile_time_s": self.compile_time_s,
                 "candidates": [c.__dict__ for c in self.candidates]}
 
@@ -432,8 +438,9 @@ class _PlanRun:
                 fitness = [r.fitness if r.violations is not None else self._failure_fitness() for r in records]
                 cem.tell(Population(population.discrete, population.continuous), np.array(fitness))
                 self._report()
+        final_continuation = self._final_continuation()
         polish = self._polish()
-        return self._result(polish)
+        return self._result(polish, final_continuation)
 
     def _weight_bearing(self, cem: CemMD, codes: np.ndarray, log_durations: np.ndarray) -> np.ndarray:
         return weight_bearing_codes_of_member(self.robot, self.request.environment, codes, log_durations,
@@ -457,6 +464,27 @@ class _PlanRun:
         shorter = np.clip(logs + math.log(self.retime_factor), s.log_duration_bounds[0], s.log_duration_bounds[1])
         return (codes, shorter) if np.any(shorter < logs) else None
 
+    def _final_continuation(self) -> dict | None:
+        """The search ended (not stopped) without a feasible plan: if its best candidate is a near miss, optimise
+        it on from its last iterate for ``final_continuation_iterations``, stopping at its first feasible
+        iterate, and keep the result if it ranks above. Its time limit is the candidates' scaled to this
+        budget, within what the plan's time limit leaves."""
+        t = self.scenario.trajopt
+        best = self.best
+        if (best is None or best.feasible or not 0 < best.violations <= t.near_miss_violations
+                or t.final_continuation_iterations == 0 or self._stop_requested()):
+            return None
+        time_limit = t.candidate_time_limit_s * t.final_continuation_iterations / t.max_solver_iterations
+        if self.search.time_limit > 0:
+            time_limit = min(time_limit, self.search.time_limit - self._search_time())
+        payload = dataclasses.replace(
+            self._payload(best.trajectory.schedule, t.final_continuation_iterations, best.warm_start),
+            time_limit_s=time_limit)
+        self._report(stage=STAGE_CONTINUING)
+        info = self._solve_kept_again(payload, keep_ties=False)  # a tie keeps the searched candidate
+        self._report()
+        return info
+
     def _polish(self) -> dict | None:
         """Re-solve the kept plan from its own solution with a larger budget; keep the result only if it
         ranks at least as well (same schedule, so the same duration under min_time: the polish can only
@@ -466,11 +494,17 @@ class _PlanRun:
             return None
         budget = self.scenario.trajopt.polish_iterations
         payload = self._payload(self.best.trajectory.schedule, budget, self.best.warm_start, polish=True)
+        return self._solve_kept_again(payload, keep_ties=True)
+
+    def _solve_kept_again(self, payload: CandidatePayload, keep_ties: bool) -> dict:
+        """Solve the kept candidate's schedule again (``payload``) and keep the outcome if it ranks above the
+        kept one (or as well, with ``keep_ties``); what happened, for the summary."""
         outcome = self.executor.evaluate(evaluate_candidate, [payload], should_interrupt=self._stop_requested)[0]
         if not isinstance(outcome, TrajOptResult):
             return {"failure": getattr(outcome, "reason", repr(outcome))}
         fitness = self.objective.fitness(outcome.violations, outcome.trajectory)
-        kept = (outcome.feasible, fitness) >= (self.best.feasible, self.best_fitness)
+        rank, kept_rank = (outcome.feasible, fitness), (self.best.feasible, self.best_fitness)
+        kept = rank >= kept_rank if keep_ties else rank > kept_rank
         info = {"violations_before": self.best.violations, "violations_after": outcome.violations,
                 "fitness_before": self.best_fitness, "fitness_after": fitness, "kept": kept,
                 "iterations": outcome.stats.iterations, "status": outcome.stats.status,
@@ -479,7 +513,7 @@ class _PlanRun:
             self._keep(outcome, fitness, self.best_key, evaluations=len(self.candidates))
         return info
 
-    def _result(self, polish: dict | None) -> PlanResult:
+    def _result(self, polish: dict | None, final_continuation: dict | None) -> PlanResult:
         best = self.best
         feasible = bool(best and best.feasible)
         if self.stop_reason is ErrorCode.CANCELLED:  # honoured even when the best so far is feasible
@@ -487,6 +521,8 @@ class _PlanRun:
             message = "cancelled; returning the best plan so far" + (" (feasible)" if feasible else "")
         elif feasible and self.objective.stops_at_first_feasible:
             code, message = ErrorCode.SUCCESS, "feasible plan found"
+            if final_continuation and final_continuation.get("kept"):
+                message += " by the final continuation of the search's best candidate"
         elif feasible:
             found = sum(1 for c in self.candidates if c.violations == 0)
             code = ErrorCode.SUCCESS
@@ -510,5 +546,6 @@ class _PlanRun:
             planning_time=time.monotonic() - self.start, cem_iterations=self.iteration,
             evaluations=len(self.candidates), best_violations_per_iteration=self.best_per_iteration,
             candidates=self.candidates, physics=physics, seed=self.seed, scenario=self.scenario.name, polish=polish,
+            final_continuation=final_continuation,
             objective=self.objective.name, objective_value=self.best_objective(),
             objective_history=self.objective_history, compile_time_s=self.compile_time_s)

@@ -163,7 +163,8 @@ def plan_result_from_dict(doc: Mapping[str, Any]) -> PlanResult:
         evaluations=s["evaluations"], best_violations_per_iteration=s["best_violations_per_iteration"],
         candidates=[_dataclass_from_dict(CandidateRecord, c) for c in s["candidates"]],
         physics=physics_from_dict(doc.get("physics")), seed=s["seed"], scenario=s["scenario"],
-        polish=s.get("polish"), compile_time_s=s.get("compile_time_s", 0.0))
+        polish=s.get("polish"), final_continuation=s.get("final_continuation"),
+        compile_time_s=s.get("compile_time_s", 0.0))
 
 
 def result_to_json(result: PlanResult, extra: Mapping[str, Any] | None = None) -> str:

@@ -16,5 +16,6 @@ ContactPhase[] best_contact_sequence
 string objective
 float64 best_objective
 # What the run is doing: "compiling" (building the robot's derivatives, once a machine: minutes of gcc
-# for Talos, not counted against the time limit) or "searching" (evaluating candidates).
+# for Talos, not counted against the time limit), "searching" (evaluating candidates) or "continuing"
+# (the search ended without a feasible plan: its best candidate, a near miss, is optimised on).
 string stage
