@@ -203,8 +203,9 @@ def test_a_search_without_a_feasible_plan_continues_its_best_near_miss(monkeypat
     # the best candidate (ties: the first) goes on from its own iterate, with the final budget
     assert final.warm_start["x"].tolist() == [2.0, 2.0, 2.0] and final.stop_when_feasible
     assert final.schedule == searched[0].schedule and final.max_iterations == 150
-    # its time limit: the candidates' scaled to that budget (180 s per 50 iterations)
-    assert final.time_limit_s == pytest.approx(180.0 * 150 / 50)
+    # its time limit: the candidates' scaled to that budget (180 s per 50 iterations), within the
+    # workers' hard timeout (300 s) less a margin for one slow iteration
+    assert final.time_limit_s == pytest.approx(min(180.0 * 150 / 50, planner_module.HARD_TIMEOUT_SHARE * 300.0))
     assert result.feasible and result.code is ErrorCode.SUCCESS and result.evaluations == 8
     assert result.final_continuation == {"violations_before": 2, "violations_after": 0, "fitness_before": -20.0,
                                          "fitness_after": 0.0, "kept": True, "iterations": 1, "status": "fake",

@@ -46,6 +46,9 @@ START_TOLERANCE = 0.01  # m: how far below a thin surface a body may start (roun
 # the kept plan, the square root of the factor; no try that would shorten them by less than 3 %.
 RETIME_FIRST_FACTOR = 0.85
 RETIME_LAST_FACTOR = 0.97
+# The final continuation's own limit stops it between iterations, this share of the workers' hard
+# timeout (which kills a worker): the rest is a margin for one slow iteration (inertia corrections).
+HARD_TIMEOUT_SHARE = 0.9
 
 
 @dataclass(frozen=True)
@@ -468,13 +471,14 @@ class _PlanRun:
         """The search ended (not stopped) without a feasible plan: if its best candidate is a near miss, optimise
         it on from its last iterate for ``final_continuation_iterations``, stopping at its first feasible
         iterate, and keep the result if it ranks above. Its time limit is the candidates' scaled to this
-        budget, within what the plan's time limit leaves."""
+        budget, within the workers' hard timeout and what the plan's time limit leaves."""
         t = self.scenario.trajopt
         best = self.best
         if (best is None or best.feasible or not 0 < best.violations <= t.near_miss_violations
                 or t.final_continuation_iterations == 0 or self._stop_requested()):
             return None
-        time_limit = t.candidate_time_limit_s * t.final_continuation_iterations / t.max_solver_iterations
+        time_limit = min(t.candidate_time_limit_s * t.final_continuation_iterations / t.max_solver_iterations,
+                         HARD_TIMEOUT_SHARE * self.search.candidate_timeout_s)
         if self.search.time_limit > 0:
             time_limit = min(time_limit, self.search.time_limit - self._search_time())
         payload = dataclasses.replace(
