@@ -51,8 +51,8 @@ def stage_ocp(robot: RobotModel, shape: ProblemShape, layout: Layout, args: dict
     base_par = PARAMETERIZATIONS[shape.parameterization]
     s = sizes_for(robot, shape)
     stage, terminal = interval_functions(robot, s, base_par)
+    assert FAMILIES[0].name == "integration"  # each interval's first rows
     n_integration = int(np.prod(s.rows_of(FAMILIES[0])))
-    assert FAMILIES[0].name == "integration"
     w, nu, n_int = s.node_width, s.nu, shape.n_intervals
 
     node, control, ps = ca.SX.sym("y", w), ca.SX.sym("u_next", nu), ca.SX.sym("ps", s.n_stage_params)
@@ -88,8 +88,9 @@ def stage_ocp(robot: RobotModel, shape: ProblemShape, layout: Layout, args: dict
     per_stage = rows.numel()
     lbg, ubg = args["lbg"], args["ubg"]
 
-    def used(rows: np.ndarray) -> np.ndarray:
-        return np.nonzero(np.isfinite(lbg[rows]) | np.isfinite(ubg[rows]))[0]
+    def used(indices: np.ndarray) -> np.ndarray:
+        """Positions of the rows the candidate bounds (the product's solve leaves the others out too)."""
+        return np.nonzero(np.isfinite(lbg[indices]) | np.isfinite(ubg[indices]))[0]
 
     n_path = per_stage - n_integration
     selected, lower, upper, ng = [], [], [], []
