@@ -18,6 +18,15 @@ def objective_text(progress: PlanProgress) -> str:
     return f"{progress.objective}: {value}"
 
 
+def stage_text(progress: PlanProgress) -> str | None:
+    """The line a report of a stage other than searching gets (None: a search report)."""
+    if progress.stage == STAGE_COMPILING:
+        return "compiling this robot's derivatives (once a machine, minutes of gcc; not counted against the time limit)"
+    if progress.stage == STAGE_CONTINUING:
+        return f"no feasible candidate; optimising the best one on ({progress.best_violations} violations)"
+    return None
+
+
 class ProgressDisplay:
     """One bar over all candidate evaluations of a plan, plus a line per evaluated candidate."""
 
@@ -40,15 +49,10 @@ class ProgressDisplay:
         self.bar.__exit__(*exc)
 
     def update(self, progress: PlanProgress) -> None:
-        if progress.stage == STAGE_COMPILING:
+        line = stage_text(progress)
+        if line is not None:
             if self.enabled:
-                self.console.log("compiling this robot's derivatives (once a machine, minutes of gcc; "
-                                 "not counted against the time limit)")
-            return
-        if progress.stage == STAGE_CONTINUING:
-            if self.enabled:
-                self.console.log(f"no feasible candidate; optimising the best one on ({progress.best_violations} "
-                                 "violations)")
+                self.console.log(line)
             return
         best = progress.best_violations if progress.best_violations >= 0 else "-"
         self.bar.update(self.task, completed=progress.evaluated, iteration=progress.iteration, best=best,

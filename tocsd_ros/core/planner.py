@@ -15,7 +15,6 @@ re-checked with Pinocchio.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import time
@@ -329,12 +328,15 @@ class _PlanRun:
             last_candidate=last, objective=self.objective.name, best_objective=self.best_objective(), stage=stage))
 
     def _payload(self, schedule: ContactSchedule, max_iterations: int | None = None,
-                 warm_start: dict | None = None, polish: bool = False) -> CandidatePayload:
+                 warm_start: dict | None = None, polish: bool = False,
+                 time_limit_s: float | None = None) -> CandidatePayload:
+        """``time_limit_s`` None: the polish's or a candidate's own."""
         t = self.scenario.trajopt
+        if time_limit_s is None:
+            time_limit_s = t.polish_time_limit_s if polish else t.candidate_time_limit_s
         return CandidatePayload(self.robot.name, self.request.environment, self.request.goal, schedule, t,
                                 max_iterations or t.max_solver_iterations, self.search.violation_penalty, warm_start,
-                                stop_when_feasible=not polish,
-                                time_limit_s=t.polish_time_limit_s if polish else t.candidate_time_limit_s)
+                                stop_when_feasible=not polish, time_limit_s=time_limit_s)
 
     def _record(self, index: int, schedule: ContactSchedule, outcome: object, origin: str) -> CandidateRecord:
         if isinstance(outcome, TrajOptResult):
@@ -481,9 +483,8 @@ class _PlanRun:
                          HARD_TIMEOUT_SHARE * self.search.candidate_timeout_s)
         if self.search.time_limit > 0:
             time_limit = min(time_limit, self.search.time_limit - self._search_time())
-        payload = dataclasses.replace(
-            self._payload(best.trajectory.schedule, t.final_continuation_iterations, best.warm_start),
-            time_limit_s=time_limit)
+        payload = self._payload(best.trajectory.schedule, t.final_continuation_iterations, best.warm_start,
+                                time_limit_s=time_limit)
         self._report(stage=STAGE_CONTINUING)
         info = self._solve_kept_again(payload, keep_ties=False)  # a tie keeps the searched candidate
         self._report()
