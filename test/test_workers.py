@@ -115,7 +115,8 @@ def test_workers_are_reused_across_calls(pool: ProcessExecutor) -> None:
     last_first = {pid: n for pid, n in first}
     for pid, n in second:
         assert n > last_first.get(pid, 0)
-    assert sum(max(n for p, n in first + second if p == pid) for pid in pids) >= 12
+    # a worker that got no job (the other took them all) counts 0
+    assert sum(max((n for p, n in first + second if p == pid), default=0) for pid in pids) >= 12
 
 
 def test_unpicklable_payload_and_result_are_errors(pool: ProcessExecutor) -> None:
