@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from tocsd_ros.core.continuous import continuous_check
+from tocsd_ros.core.continuous import continuous_check, continuous_check_and_sites
 from tocsd_ros.core.environment import Environment, make_environment, make_surface
 from tocsd_ros.core.result import Trajectory
 from tocsd_ros.core.robot import RobotModel, load_robot
@@ -211,6 +211,21 @@ def test_a_contact_point_inside_a_solid_box_is_reported(robot: RobotModel, stand
     on_box[:, 0] = True
     standing_on_it = still(robot, standing_q, 3, "first_order_hold", contact=on_box, surface=np.where(on_box, 0, -1))
     assert continuous_check(robot, env, standing_on_it)["ct_max_penetration"] < 1e-12
+
+
+def test_penetration_sites_name_interval_body_surface_and_depth(robot: RobotModel, standing_q: np.ndarray) -> None:
+    """The box above: the left sole's contact point (body 0) is 3 cm in on both intervals, a site of each (no
+    other body is a centimetre in); the check's values are continuous_check's; no site is 10 cm deep."""
+    sole = robot.frame_placements(standing_q)[0].translation
+    box = make_surface("box", sole + [0, 0, 0.03], UP, X, 0.05, 0.05, 0.8, thickness=0.2)
+    env = Environment("", (box,))
+    tr = still(robot, standing_q, 3, "first_order_hold")
+    values, sites = continuous_check_and_sites(robot, env, tr, 0.01)
+    assert values == continuous_check(robot, env, tr)
+    assert [(s.interval, s.body, s.surface) for s in sites] == [(0, 0, 0), (1, 0, 0)]
+    assert [s.depth for s in sites] == pytest.approx([values["ct_max_penetration"]] * 2, abs=1e-12)
+    assert values["ct_max_penetration"] == pytest.approx(0.03, abs=1e-9)
+    assert continuous_check_and_sites(robot, env, tr, 0.1)[1] == []
 
 
 def test_a_sphere_near_a_thin_surface(robot: RobotModel, standing_q: np.ndarray) -> None:

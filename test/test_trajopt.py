@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from tocsd_ros.core import trajopt
+from tocsd_ros.core.continuous import PenetrationSite
 from tocsd_ros.core.environment import make_environment
 from tocsd_ros.core.params import TaskGoal, TrajOptSettings, load_scenario
 from tocsd_ros.core.planner import fixed_phases
@@ -377,6 +378,38 @@ def test_rows_without_a_bound_are_left_out_of_the_solver(walk_tangent: TrajOptRe
     assert left_out.sum() == walk_tangent.stats.constraints - walk_tangent.stats.solver_rows
     assert not walk_tangent.warm_start["lam_g"][left_out].any()
     assert np.abs(all_rows.warm_start["lam_g"][left_out]).max() < 1e-6
+
+
+def test_penetration_sites_raise_their_own_clearance_rows_only(walk_tangent: TrajOptResult, robot: RobotModel,
+                                                               flat) -> None:
+    """Two places of the left knee sphere against the ground sharing node 3 (the second found twice), and
+    one of the left sole's point while that foot stands (its rows are off): the two nodes and midpoint
+    around each place are raised by its depths plus SITE_MARGIN_M each time it was found (the larger where
+    they share node 3); no other bound changes."""
+    schedule = walk_tangent.trajectory.schedule
+    goal = TaskGoal(WALK, True)
+    shape = trajopt.shape_for(robot, flat, schedule, TANGENT)
+    layout = trajopt.get_problem(robot, shape, TANGENT).layout
+    nodes = trajopt.candidate_nodes(robot, flat, goal, schedule, trajopt.intervals_for(schedule, TANGENT))
+    knee, sole = robot.body_names.index("left_knee"), 0
+    assert nodes.in_contact[1, robot.body_owner[sole]]
+    sites = (PenetrationSite(2, knee, 0, 0.01), PenetrationSite(3, knee, 0, 0.004), PenetrationSite(0, sole, 0, 0.02),
+             PenetrationSite(3, knee, 0, 0.003))
+    plain_lbg, plain_ubg = trajopt.constraint_bounds(robot, flat, goal, layout, nodes, TANGENT.midpoint_wrench_band)
+    lbg, ubg = trajopt.constraint_bounds(robot, flat, goal, layout, nodes, TANGENT.midpoint_wrench_band, sites)
+    clearance, mid = layout.rows["clearance"][:, knee, 0], layout.rows["clearance_mid"][:, knee, 0]
+    first, second = 0.01 + trajopt.SITE_MARGIN_M, 0.004 + 0.003 + 2 * trajopt.SITE_MARGIN_M
+    raised = {clearance[2]: first, clearance[3]: max(first, second), mid[2]: first, clearance[4]: second,
+              mid[3]: second}
+    assert np.isfinite(plain_lbg[list(raised)]).all()
+    for row, margin in raised.items():
+        assert lbg[row] - plain_lbg[row] == pytest.approx(margin, abs=1e-12)
+    others = np.setdiff1d(np.arange(layout.n_g), list(raised))
+    np.testing.assert_array_equal(lbg[others], plain_lbg[others])
+    np.testing.assert_array_equal(ubg, plain_ubg)
+    for row in (layout.rows["clearance"][0, sole, 0], layout.rows["clearance"][1, sole, 0],
+                layout.rows["clearance_mid"][0, sole, 0]):
+        assert lbg[row] == -np.inf
 
 
 def test_warm_start_converges_faster(walk_other: TrajOptResult, robot: RobotModel, flat) -> None:

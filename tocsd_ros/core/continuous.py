@@ -180,26 +180,47 @@ def _touching(trajectory: Trajectory, n_surfaces: int) -> np.ndarray:
     return on[:-1] | on[1:]
 
 
-def _penetration(samples: _Samples, robot: RobotModel, environment: Environment, trajectory: Trajectory) -> float:
-    """Max depth of contact points (radius 0) and collision spheres into solids and below thin surfaces.
+@dataclass(frozen=True)
+class PenetrationSite:
+    """Where the motion between two nodes goes into a surface: interval, body (the TO's order: contact
+    points, then collision spheres), surface, and the deepest depth (m) there."""
+    interval: int
+    body: int
+    surface: int
+    depth: float
 
-    Thin surfaces are checked against the contact points of end-effectors allowed on them and against
-    every sphere; a pair (end-effector or its limb's sphere, surface) is skipped on intervals where that
-    end-effector touches that surface at either end (its contact is the stance, not a penetration).
+
+def _penetration_depths(samples: _Samples, robot: RobotModel, environment: Environment,
+                        trajectory: Trajectory) -> np.ndarray:
+    """(S, B, N) depth of every body into every surface at every sample (0 where outside or exempt).
+
+    Bodies are the contact points (radius 0) and the collision spheres. Thin surfaces are checked against
+    the contact points of end-effectors allowed on them and against every sphere; a pair (end-effector or
+    its limb's sphere, surface) is skipped on intervals where that end-effector touches that surface at
+    either end (its contact is the stance, not a penetration).
     """
     names = robot.ee_names
     owner = np.array([names.index(c.end_effector) if c.end_effector else -1 for c in robot.collision_spheres], int)
     point_owner = trajectory.owner()
     radius = np.array([c.radius for c in robot.collision_spheres])
     touching = _touching(trajectory, len(environment.surfaces))[samples.interval]  # (S, E, N)
-    depth = 0.0
+    depths = []
     for s, srf in enumerate(environment.surfaces):
         checked = np.array([srf.is_solid or srf.allows(names[i]) for i in point_owner]) & ~touching[:, point_owner, s]
         point_depth = np.where(checked, -srf.signed_distance(samples.points), 0.0)
         sphere_skip = (owner >= 0) & touching[:, np.maximum(owner, 0), s]
         sphere_depth = np.where(sphere_skip, 0.0, radius - srf.signed_distance(samples.spheres))
-        depth = max(depth, float(point_depth.max(initial=0.0)), float(sphere_depth.max(initial=0.0)))
-    return depth
+        depths.append(np.fmax(np.concatenate([point_depth, sphere_depth], axis=1), 0.0))
+    return np.stack(depths, axis=-1)
+
+
+def _penetration_sites(depths: np.ndarray, interval: np.ndarray, min_depth: float) -> list[PenetrationSite]:
+    """One site per (interval, body, surface) deeper than ``min_depth`` somewhere, with its deepest depth."""
+    deepest: dict[tuple[int, int, int], float] = {}
+    for sample, body, surface in zip(*np.nonzero(depths > min_depth)):
+        key = (int(interval[sample]), int(body), int(surface))
+        deepest[key] = max(deepest.get(key, 0.0), float(depths[sample, body, surface]))
+    return [PenetrationSite(k, b, s, d) for (k, b, s), d in sorted(deepest.items())]
 
 
 def _node_defects(model: pin.Model, samples: _Samples, trajectory: Trajectory) -> tuple[float, float, float]:
@@ -242,6 +263,13 @@ def continuous_check(robot: RobotModel, environment: Environment, trajectory: Tr
     Every sub-step time of every interval is a sample (both ends included; an interval starts at its
     node, so its end is where the plan's own controls take the robot, compared with the next node).
     """
+    return continuous_check_and_sites(robot, environment, trajectory, math.inf, step_s)[0]
+
+
+def continuous_check_and_sites(robot: RobotModel, environment: Environment, trajectory: Trajectory,
+                               min_depth: float, step_s: float = DEFAULT_STEP_S
+                               ) -> tuple[dict[str, float | str], list[PenetrationSite]]:
+    """``continuous_check`` and, from the same integration, every site deeper than ``min_depth`` (m)."""
     if step_s <= 0:
         raise ValueError(f"step_s must be > 0, got {step_s}")
     if len(trajectory.times) < 2:
@@ -249,6 +277,7 @@ def continuous_check(robot: RobotModel, environment: Environment, trajectory: Tr
     kin = _Kinematics(robot, trajectory)
     samples = _integrate(kin, trajectory, step_s)
     node_points, node_speeds = _node_points_and_speeds(kin, trajectory)
+    depths = _penetration_depths(samples, robot, environment, trajectory)
     weight = robot.mass * robot.gravity
     force_max, force_p95 = _max_and_p95(np.linalg.norm(samples.base_wrench[:, :3], axis=1) / weight)
     moment_max, moment_p95 = _max_and_p95(np.linalg.norm(samples.base_wrench[:, 3:], axis=1) / weight)
@@ -256,14 +285,15 @@ def continuous_check(robot: RobotModel, environment: Environment, trajectory: Tr
     limited = np.isfinite(robot.v_limit[6:]) & (robot.v_limit[6:] > 0)
     velocity_ratio = np.abs(samples.v[:, 6:][:, limited]) / robot.v_limit[6:][limited]
     beyond_range = np.maximum(samples.joints - robot.q_upper[7:], robot.q_lower[7:] - samples.joints)
-    return {"ct_interpolation": trajectory.control_interpolation, "ct_step_s": float(step_s),
-            "ct_max_stance_slip": _stance_slip(samples, node_points, trajectory),
-            "ct_max_penetration": _penetration(samples, robot, environment, trajectory),
-            "ct_base_force_residual_max": force_max, "ct_base_force_residual_p95": force_p95,
-            "ct_base_moment_residual_max": moment_max, "ct_base_moment_residual_p95": moment_p95,
-            "ct_max_node_defect": base_defect, "ct_max_configuration_defect": config_defect,
-            "ct_max_joint_velocity_defect": velocity_defect,
-            "ct_max_touchdown_speed": _touchdown_speed(node_speeds, trajectory),
-            "ct_worst_joint_velocity_ratio": float(velocity_ratio.max(initial=0.0)),
-            "ct_max_joint_position_excess": float(np.fmax(beyond_range, 0.0).max(initial=0.0)),
-            "ct_max_joint_acceleration": float(np.abs(samples.a[:, 6:]).max(initial=0.0))}
+    values = {"ct_interpolation": trajectory.control_interpolation, "ct_step_s": float(step_s),
+              "ct_max_stance_slip": _stance_slip(samples, node_points, trajectory),
+              "ct_max_penetration": float(depths.max(initial=0.0)),
+              "ct_base_force_residual_max": force_max, "ct_base_force_residual_p95": force_p95,
+              "ct_base_moment_residual_max": moment_max, "ct_base_moment_residual_p95": moment_p95,
+              "ct_max_node_defect": base_defect, "ct_max_configuration_defect": config_defect,
+              "ct_max_joint_velocity_defect": velocity_defect,
+              "ct_max_touchdown_speed": _touchdown_speed(node_speeds, trajectory),
+              "ct_worst_joint_velocity_ratio": float(velocity_ratio.max(initial=0.0)),
+              "ct_max_joint_position_excess": float(np.fmax(beyond_range, 0.0).max(initial=0.0)),
+              "ct_max_joint_acceleration": float(np.abs(samples.a[:, 6:]).max(initial=0.0))}
+    return values, _penetration_sites(depths, samples.interval, min_depth)

@@ -56,7 +56,7 @@ from .result import SolveStats, Trajectory, TrajOptResult, process_peak_rss_mb
 from .robot import RobotModel, load_robot
 from .schedule import ContactSchedule
 from .codegen import cached_derivatives, is_cached
-from .continuous import continuous_check, exceeded_limits
+from .continuous import PenetrationSite, continuous_check_and_sites, exceeded_limits
 from .transcription import (MID_FORCE_SQUARED_ROW, PARAMETERIZATIONS, BaseParameterization, Layout, ProblemShape,
                             build_nlp, formulation_key, sizes_for, solid_clearance_overestimate)
 
@@ -622,8 +622,10 @@ def clearance_active(robot: RobotModel, environment: Environment, home: np.ndarr
 
 
 def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoal, layout: Layout,
-                      nodes: CandidateNodes, midpoint_wrench_band: float) -> tuple[np.ndarray, np.ndarray]:
-    """Which rows a candidate uses (the others get infinite bounds) and their bounds, family by family."""
+                      nodes: CandidateNodes, midpoint_wrench_band: float,
+                      clearance_margins: tuple[PenetrationSite, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
+    """Which rows a candidate uses (the others get infinite bounds) and their bounds, family by family;
+    ``clearance_margins``: see ``margin_rows``."""
     rows = layout.rows
     lbg, ubg = np.full(layout.n_g, -INF), np.full(layout.n_g, INF)
     n_s = len(environment.surfaces)
@@ -675,11 +677,38 @@ def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoa
     for k in range(len(nodes.times) - 1):
         active = clearance_active(robot, environment, nodes.home_mid[k], touching_node[k] | touching_node[k + 1])
         lbg[rows["clearance_mid"][k, :, :n_s]] = np.where(active, clear_of, -INF)
+    for row, margin in margin_rows(rows, clearance_margins).items():
+        lbg[row] += margin  # an inactive row stays at -inf
     equal(rows["goal_position"])
     if goal.constrain_full_posture:
         equal(rows["goal_rotation"])
         _drop_rows_implied_by_final_posture(environment, nodes, rows, lbg, ubg)
     return lbg, ubg
+
+
+SITE_DEPTH_SHARE = 0.5  # sites deeper than this share of the penetration limit get a margin
+SITE_MARGIN_M = 0.002  # beyond a site's depth: the re-solved motion moves a little too
+
+
+def margin_rows(rows: dict[str, np.ndarray], sites: tuple[PenetrationSite, ...]) -> dict[int, float]:
+    """Clearance rows raised around the places where the motion went into a surface between the nodes.
+
+    The clearance rows hold a body out at its interval's nodes and midpoint only; a body that passes a
+    solid's edge fast cuts into it between them (measured: a Go2 foot 3 cm into a step at a fifth of an
+    interval). Each site's two nodes and midpoint keep that body that much farther from that surface
+    (its depth plus ``SITE_MARGIN_M``), which lifts the path between them by about as much, and leaves
+    every other row as it was. A site found again after its margin (a later check) adds to it; where two
+    places share a node row, the larger margin holds."""
+    per_place: dict[tuple[int, int, int], float] = {}
+    for site in sites:
+        place = (site.interval, site.body, site.surface)
+        per_place[place] = per_place.get(place, 0.0) + site.depth + SITE_MARGIN_M
+    margin: dict[int, float] = {}
+    for (interval, body, surface), amount in per_place.items():
+        for row in (rows["clearance"][interval, body, surface], rows["clearance"][interval + 1, body, surface],
+                    rows["clearance_mid"][interval, body, surface]):
+            margin[int(row)] = max(margin.get(int(row), 0.0), amount)
+    return margin
 
 
 def _drop_rows_implied_by_final_posture(environment: Environment, nodes: CandidateNodes, rows: dict[str, np.ndarray],
@@ -738,12 +767,13 @@ def parameters(environment: Environment, settings: TrajOptSettings, layout: Layo
 
 def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal, schedule: ContactSchedule,
                     settings: TrajOptSettings, layout: Layout, shape: ProblemShape,
-                    warm_start: dict | None = None) -> dict:
+                    warm_start: dict | None = None, clearance_margins: tuple[PenetrationSite, ...] = ()) -> dict:
     """Parameters, bounds and initial guess of one candidate, plus what extraction needs."""
     base_par = PARAMETERIZATIONS[shape.parameterization]
     nodes = candidate_nodes(robot, environment, goal, schedule, intervals_for(schedule, settings))
     lbx, ubx = variable_bounds(robot, goal, layout, base_par, nodes)
-    lbg, ubg = constraint_bounds(robot, environment, goal, layout, nodes, settings.midpoint_wrench_band)
+    lbg, ubg = constraint_bounds(robot, environment, goal, layout, nodes, settings.midpoint_wrench_band,
+                                 clearance_margins)
     args = {"p": parameters(environment, settings, layout, shape, nodes), "lbx": lbx, "ubx": ubx,
             "lbg": lbg, "ubg": ubg}
     if warm_start is not None and warm_start.get("retimed_from") is not None and warm_start.get("x") is not None:
@@ -899,21 +929,27 @@ def extract_trajectory(robot: RobotModel, environment: Environment, schedule: Co
 def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSchedule,
                    settings: TrajOptSettings, robot_name: str | None = None, max_iterations: int | None = None,
                    warm_start: dict | None = None, penalty: float = -10.0,
-                   stop_when_feasible: bool = True, time_limit_s: float | None = None) -> TrajOptResult:
+                   stop_when_feasible: bool = True, time_limit_s: float | None = None,
+                   clearance_margins: tuple[PenetrationSite, ...] = (), repairs: int = 0) -> TrajOptResult:
     """Run the TO on one schedule with an iteration budget; fitness = penalty x violations.
 
     By default the solve stops at the first feasible iterate (the search's verdict); pass
     ``stop_when_feasible=False`` to let Ipopt converge (polishing, tests of optimality). ``time_limit_s``
-    stops the solve between iterations; the iterate with the fewest violations is returned."""
+    stops the solve between iterations; the iterate with the fewest violations is returned.
+    ``clearance_margins``: places kept farther from a surface (``margin_rows``). ``repairs``: how many
+    more times a solve to convergence (``stop_when_feasible=False``) whose motion fails the check between
+    the nodes is continued (a search's solve gets ``REPAIR_ROUNDS`` of them)."""
     robot = load_robot(robot_name)
     shape = shape_for(robot, environment, schedule, settings)
     problem = get_problem(robot, shape, settings)
     start = time.perf_counter()
-    setup = setup_candidate(robot, environment, goal, schedule, settings, problem.layout, shape, warm_start)
+    setup = setup_candidate(robot, environment, goal, schedule, settings, problem.layout, shape, warm_start,
+                            clearance_margins)
     args = setup["args"]
     candidate = problem.solver_for(solved_rows(args, settings.drop_unused_rows))
     setup_time = time.perf_counter() - start
     budget = settings.max_solver_iterations if max_iterations is None else max_iterations
+    requested_limit_s = time_limit_s
     time_limit_s = stall_time_limit(time_limit_s, budget, settings.candidate_stall_factor,
                                     problem.iteration_seconds)
     # the search's verdict on a fresh candidate: a continuation or polish starts from an iterate that has
@@ -959,34 +995,45 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
                                     x, g, setup["nodes"])
     groups = _violated_groups(layout, g_mask, x_mask)
     warm = {"x": x, "lam_x": lam_x, "lam_g": lam_g}
-    continuation = settings
+    continuation, margins = settings, clearance_margins
     if violations == 0:
-        between = continuous_check(robot, environment, trajectory)
+        between, sites = continuous_check_and_sites(robot, environment, trajectory,
+                                                    SITE_DEPTH_SHARE * settings.limit_penetration_m)
         exceeded = exceeded_limits(between, settings)
         if exceeded:  # feasible at the nodes only: not a motion a controller could follow
             groups, violations = {"continuous_time": len(exceeded)}, len(exceeded)
             continuation = tightened_band(settings, between["ct_base_force_residual_max"])
+            if "ct_max_penetration" in exceeded:
+                margins = clearance_margins + tuple(sites)
     result = TrajOptResult(violations=violations, fitness=penalty * violations, violated_groups=groups,
                            stats=solve_stats, trajectory=trajectory, warm_start=warm)
     left = budget - solve_stats.iterations + settings.continuation_iterations
     between_nodes = "continuous_time" in groups
     near_miss = not between_nodes and 0 < violations <= settings.near_miss_violations
+    repairing = between_nodes and not stop_when_feasible and repairs > 0
     # not after interrupt_running_solves (cancel, time limit): the continuation's reset would drop it
-    if (between_nodes or near_miss) and stop_when_feasible and left > 0 and not candidate.monitor.interrupted:
+    if (between_nodes or near_miss) and (stop_when_feasible or repairing) and left > 0 \
+            and not candidate.monitor.interrupted:
         # Feasible at the nodes only: the first feasible iterate is barely so, and optimising on from it
         # smooths the motion. A near miss: optimise on until feasible (its own check between the nodes
         # may then continue it within the same iterations: no further extension). Kept only if it ends
         # better (Ipopt first pushes the start off its bounds); its time limit follows the iterations it
-        # gets, as a candidate's does, within what the candidate's cap leaves.
+        # gets, as a candidate's does, within what the candidate's cap leaves. A continuation whose motion
+        # still fails between the nodes is repaired again from what its own check found: raising the
+        # clearance around a penetration moved a Go2 foot's path and its force residual went over.
         if near_miss:
             continuation = dataclasses.replace(settings, continuation_iterations=0)
+        cap_s = settings.candidate_time_limit_s if stop_when_feasible else requested_limit_s
         more = _optimise_on(environment, goal, schedule, continuation, robot_name, left, warm, penalty,
-                            settings.candidate_time_limit_s - solve_time, solve_stats, stop_when_feasible=near_miss)
+                            None if cap_s is None else cap_s - solve_time, solve_stats,
+                            stop_when_feasible=near_miss, clearance_margins=margins,
+                            repairs=REPAIR_ROUNDS - 1 if stop_when_feasible else repairs - 1)
         return more if more.violations < violations else dataclasses.replace(result, stats=more.stats)
     return result
 
 
 BAND_SAFETY = 0.8
+REPAIR_ROUNDS = 2  # continuations of a candidate whose motion fails between the nodes
 
 
 def tightened_band(settings: TrajOptSettings, force_residual_mg: float) -> TrajOptSettings:
@@ -1003,11 +1050,13 @@ def tightened_band(settings: TrajOptSettings, force_residual_mg: float) -> TrajO
 
 def _optimise_on(environment: Environment, goal: TaskGoal, schedule: ContactSchedule, settings: TrajOptSettings,
                  robot_name: str, budget: int, warm_start: dict, penalty: float, time_limit_s: float | None,
-                 before: SolveStats, stop_when_feasible: bool) -> TrajOptResult:
+                 before: SolveStats, stop_when_feasible: bool,
+                 clearance_margins: tuple[PenetrationSite, ...], repairs: int) -> TrajOptResult:
     """Continue a candidate from its iterate; stats cover both solves."""
     result = solve_schedule(environment, goal, schedule, settings, robot_name, budget, warm_start, penalty,
                             stop_when_feasible=stop_when_feasible,
-                            time_limit_s=None if time_limit_s is None else max(time_limit_s, 1.0))
+                            time_limit_s=None if time_limit_s is None else max(time_limit_s, 1.0),
+                            clearance_margins=clearance_margins, repairs=repairs)
     stats = dataclasses.replace(result.stats, iterations=before.iterations + result.stats.iterations,
                                 build_time_s=before.build_time_s, setup_time_s=before.setup_time_s,
                                 solve_time_s=before.solve_time_s + result.stats.solve_time_s,
