@@ -412,6 +412,34 @@ def test_penetration_sites_raise_their_own_clearance_rows_only(walk_tangent: Tra
         assert lbg[row] == -np.inf
 
 
+def test_a_motion_failing_between_the_nodes_is_repaired_twice_with_what_each_check_found(
+        walk_tangent: TrajOptResult, robot: RobotModel, flat, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A check that finds the left knee sphere 2 cm into the ground on interval 3 after every solve: the
+    search's solve is continued REPAIR_ROUNDS (2) times, each continuation bounded with every site found so
+    far, and the result still reports the limit it misses (its rows are real: the walk stays feasible at
+    the nodes with the knee's margin)."""
+    knee = robot.body_names.index("left_knee")
+    site = PenetrationSite(3, knee, 0, 0.02)
+    real_check, real_bounds = trajopt.continuous_check_and_sites, trajopt.constraint_bounds
+    margins_of_each_solve = []
+
+    def knee_always_in(robot_, environment, trajectory, min_depth):
+        values, _ = real_check(robot_, environment, trajectory, min_depth)
+        return {**values, "ct_max_penetration": site.depth}, [site]
+
+    def recording(*args):
+        margins_of_each_solve.append(args[6])
+        return real_bounds(*args)
+
+    monkeypatch.setattr(trajopt, "continuous_check_and_sites", knee_always_in)
+    monkeypatch.setattr(trajopt, "constraint_bounds", recording)
+    result = trajopt.solve_schedule(flat, TaskGoal(WALK, True), walk_tangent.trajectory.schedule, TANGENT,
+                                    max_iterations=ITERATIONS)
+    assert trajopt.REPAIR_ROUNDS == 2
+    assert margins_of_each_solve == [(), (site,), (site, site)]
+    assert result.violations == 1 and result.violated_groups == {"continuous_time": 1}
+
+
 def test_warm_start_converges_faster(walk_other: TrajOptResult, robot: RobotModel, flat) -> None:
     schedule = feet_schedule(robot, (0.25, 0.6, 0.25, 0.6, 0.25), swing_first="right_foot")
     warm = trajopt.solve_schedule(flat, TaskGoal(WALK, True), schedule, TANGENT, max_iterations=ITERATIONS,

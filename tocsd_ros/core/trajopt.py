@@ -1009,6 +1009,9 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
                            stats=solve_stats, trajectory=trajectory, warm_start=warm)
     left = budget - solve_stats.iterations + settings.continuation_iterations
     between_nodes = "continuous_time" in groups
+    if between_nodes:
+        # a repair converges again from a feasible point: 36-99 iterations measured (Go2, G1, Talos)
+        left = max(left, REPAIR_ITERATIONS_FACTOR * settings.continuation_iterations)
     near_miss = not between_nodes and 0 < violations <= settings.near_miss_violations
     repairing = between_nodes and not stop_when_feasible and repairs > 0
     # not after interrupt_running_solves (cancel, time limit): the continuation's reset would drop it
@@ -1019,8 +1022,10 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
         # may then continue it within the same iterations: no further extension). Kept only if it ends
         # better (Ipopt first pushes the start off its bounds); its time limit follows the iterations it
         # gets, as a candidate's does, within what the candidate's cap leaves. A continuation whose motion
-        # still fails between the nodes is repaired again from what its own check found: raising the
-        # clearance around a penetration moved a Go2 foot's path and its force residual went over.
+        # still fails between the nodes is repaired again from what its own check found (raising the
+        # clearance around a penetration moved a Go2 foot's path and its force residual went over); each
+        # repair has at least REPAIR_ITERATIONS_FACTOR x continuation_iterations, except within a near
+        # miss's continuation (its settings have none).
         if near_miss:
             continuation = dataclasses.replace(settings, continuation_iterations=0)
         cap_s = settings.candidate_time_limit_s if stop_when_feasible else requested_limit_s
@@ -1034,6 +1039,7 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
 
 BAND_SAFETY = 0.8
 REPAIR_ROUNDS = 2  # continuations of a candidate whose motion fails between the nodes
+REPAIR_ITERATIONS_FACTOR = 2  # each gets at least this many times continuation_iterations
 
 
 def tightened_band(settings: TrajOptSettings, force_residual_mg: float) -> TrajOptSettings:
