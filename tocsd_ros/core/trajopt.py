@@ -1021,14 +1021,17 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
         # smooths the motion. A near miss: optimise on until feasible (its own check between the nodes
         # may then continue it within the same iterations: no further extension). Kept only if it ends
         # better (Ipopt first pushes the start off its bounds); its time limit follows the iterations it
-        # gets, as a candidate's does, within what the candidate's cap leaves. A continuation whose motion
+        # gets, as a candidate's does, within what the solve's limit leaves. A continuation whose motion
         # still fails between the nodes is repaired again from what its own check found (raising the
         # clearance around a penetration moved a Go2 foot's path and its force residual went over); each
         # repair has at least REPAIR_ITERATIONS_FACTOR x continuation_iterations, except within a near
         # miss's continuation (its settings have none).
         if near_miss:
             continuation = dataclasses.replace(settings, continuation_iterations=0)
-        cap_s = settings.candidate_time_limit_s if stop_when_feasible else requested_limit_s
+        # within this solve's own limit (a final continuation's 270 s, what a parent left a repair), else
+        # within the candidates' cap
+        cap_s = settings.candidate_time_limit_s if requested_limit_s is None and stop_when_feasible \
+            else requested_limit_s
         more = _optimise_on(environment, goal, schedule, continuation, robot_name, left, warm, penalty,
                             None if cap_s is None else cap_s - solve_time, solve_stats,
                             stop_when_feasible=near_miss, clearance_margins=margins,
