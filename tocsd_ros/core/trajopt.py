@@ -1030,10 +1030,9 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
             continuation = dataclasses.replace(settings, continuation_iterations=0)
         # within this solve's own limit (a final continuation's 270 s, what a parent left a repair), else
         # within the candidates' cap
-        cap_s = settings.candidate_time_limit_s if requested_limit_s is None and stop_when_feasible \
-            else requested_limit_s
+        cap_s = settings.candidate_time_limit_s if requested_limit_s is None else requested_limit_s
         more = _optimise_on(environment, goal, schedule, continuation, robot_name, left, warm, penalty,
-                            None if cap_s is None else cap_s - solve_time, solve_stats,
+                            cap_s - solve_time, solve_stats,
                             stop_when_feasible=near_miss, clearance_margins=margins,
                             repairs=REPAIR_ROUNDS - 1 if stop_when_feasible else repairs - 1)
         return more if more.violations < violations else dataclasses.replace(result, stats=more.stats)
@@ -1058,14 +1057,14 @@ def tightened_band(settings: TrajOptSettings, force_residual_mg: float) -> TrajO
 
 
 def _optimise_on(environment: Environment, goal: TaskGoal, schedule: ContactSchedule, settings: TrajOptSettings,
-                 robot_name: str, budget: int, warm_start: dict, penalty: float, time_limit_s: float | None,
+                 robot_name: str, budget: int, warm_start: dict, penalty: float, time_limit_s: float,
                  before: SolveStats, stop_when_feasible: bool,
                  clearance_margins: tuple[PenetrationSite, ...], repairs: int) -> TrajOptResult:
     """Continue a candidate from its iterate; stats cover both solves."""
     result = solve_schedule(environment, goal, schedule, settings, robot_name, budget, warm_start, penalty,
                             stop_when_feasible=stop_when_feasible,
-                            time_limit_s=None if time_limit_s is None else max(time_limit_s, 1.0),
-                            clearance_margins=clearance_margins, repairs=repairs)
+                            time_limit_s=max(time_limit_s, 1.0), clearance_margins=clearance_margins,
+                            repairs=repairs)
     stats = dataclasses.replace(result.stats, iterations=before.iterations + result.stats.iterations,
                                 build_time_s=before.build_time_s, setup_time_s=before.setup_time_s,
                                 solve_time_s=before.solve_time_s + result.stats.solve_time_s,
