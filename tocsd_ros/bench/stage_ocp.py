@@ -76,13 +76,11 @@ def stage_ocp(robot: RobotModel, shape: ProblemShape, layout: Layout, args: dict
     def columns(index: np.ndarray) -> ca.MX:
         return ca.reshape(x[index.ravel().tolist()], index.shape[1], index.shape[0])
 
-    ps_index = np.array([np.concatenate([[layout.p_dt[k]], layout.p_slot[k].ravel(), layout.p_surface.ravel(),
-                                         layout.p_reference_joints, layout.p_weights]) for k in range(n_int)])
-    pt_index = np.concatenate([layout.p_slot[n_int].ravel(), layout.p_surface.ravel(), layout.p_goal])
+    p_stage = layout.p_stage
     costs, predicted, path = step.map(n_int)(columns(nodes_at[:-1]), columns(controls_at),
-                                             ca.reshape(p[ps_index.ravel().tolist()], ps_index.shape[1], n_int))
+                                             ca.reshape(p[p_stage.ravel().tolist()], p_stage.shape[1], n_int))
     stages = ca.vec(ca.vertcat(columns(nodes_at[1:]) - predicted, path))  # stage-major
-    last = terminal(x[int(starts[-1]):], p[pt_index.tolist()])
+    last = terminal(x[int(starts[-1]):], p[layout.p_terminal.tolist()])
 
     # The product's rows: per interval its integration rows first, then the others; the last node's after.
     per_stage = rows.numel()

@@ -198,6 +198,11 @@ class RobotModel:
         return self.model.nv - 6
 
     @property
+    def joint_range_limited(self) -> np.ndarray:
+        """Per actuated joint, whether both its position limits are finite."""
+        return np.isfinite(self.q_lower[7:]) & np.isfinite(self.q_upper[7:])
+
+    @property
     def ee_names(self) -> list[str]:
         return [e.name for e in self.end_effectors]
 

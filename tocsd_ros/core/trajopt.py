@@ -641,7 +641,7 @@ def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoa
     lbg[mid_moment], ubg[mid_moment] = -midpoint_wrench_band, midpoint_wrench_band
     speed_limited = np.isfinite(robot.v_limit[6:])
     lbg[rows["velocity_between"][:, speed_limited]], ubg[rows["velocity_between"][:, speed_limited]] = -1.0, 1.0
-    ranged = rows["position_between"][:, :, np.isfinite(robot.q_lower[7:]) & np.isfinite(robot.q_upper[7:])]
+    ranged = rows["position_between"][:, :, robot.joint_range_limited]
     lbg[ranged], ubg[ranged] = -1.0, 1.0
     limited = np.isfinite(robot.effort_limit[6:])
     lbg[rows["effort"][:, limited]], ubg[rows["effort"][:, limited]] = -1.0, 1.0

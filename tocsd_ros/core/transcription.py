@@ -301,6 +301,8 @@ class Layout:
     p_goal: np.ndarray        # (12,) position 3 + rotation 9 (column-major)
     p_reference_joints: np.ndarray  # (nj,)
     p_weights: np.ndarray     # (N_WEIGHTS,)
+    p_stage: np.ndarray       # (K, n_ps) what interval k's function reads of p, in its order
+    p_terminal: np.ndarray    # (n_pt,) what the last node's function reads
 
 
 class _Counter:
@@ -342,7 +344,7 @@ def interval_functions(robot: RobotModel, sizes: Sizes, base_par: BaseParameteri
     weight = robot.mass * robot.gravity
     effort = np.where(np.isfinite(robot.effort_limit[6:]), robot.effort_limit[6:], 1.0)
     joint_speed = np.where(np.isfinite(robot.v_limit[6:]), robot.v_limit[6:], 1.0)
-    limited = np.isfinite(robot.q_lower[7:]) & np.isfinite(robot.q_upper[7:])
+    limited = robot.joint_range_limited
     range_centre = np.where(limited, (robot.q_lower[7:] + robot.q_upper[7:]) / 2, 0.0)
     half_range = np.where(limited, (robot.q_upper[7:] - robot.q_lower[7:]) / 2, 1.0)
 
@@ -641,14 +643,14 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, cache: DerivativeCache | N
     p_goal, p_ref, p_w = pc.take(12), pc.take(s.nj), pc.take(N_WEIGHTS)
 
     z_index = node_off[:n_int, None] + np.arange(2 * w)
-    ps_index = np.array([np.concatenate([[p_dt[k]], p_slot[k].ravel(), p_surface.ravel(), p_ref, p_w])
-                         for k in range(n_int)])
-    pt_index = np.concatenate([p_slot[n_int].ravel(), p_surface.ravel(), p_goal])
+    p_stage = np.array([np.concatenate([[p_dt[k]], p_slot[k].ravel(), p_surface.ravel(), p_ref, p_w])
+                        for k in range(n_int)])
+    p_terminal = np.concatenate([p_slot[n_int].ravel(), p_surface.ravel(), p_goal])
 
     x, p = ca.MX.sym("x", n_x), ca.MX.sym("p", pc.n)
     z_all = ca.reshape(x[z_index.ravel().tolist()], z_index.shape[1], n_int)
-    ps_all = ca.reshape(p[ps_index.ravel().tolist()], ps_index.shape[1], n_int)
-    y_last, pt = x[node_off[n_int]:n_x], p[pt_index.tolist()]
+    ps_all = ca.reshape(p[p_stage.ravel().tolist()], p_stage.shape[1], n_int)
+    y_last, pt = x[node_off[n_int]:n_x], p[p_terminal.tolist()]
 
     costs, g_stages, _ = stage.map(n_int)(z_all, ps_all)
     f = ca.sum2(costs)
@@ -690,5 +692,5 @@ def build_nlp(robot: RobotModel, shape: ProblemShape, cache: DerivativeCache | N
     layout = Layout(
         n_x=n_x, n_g=n_g, n_p=pc.n, base=base, joints=joints, velocity=velocity, acceleration=acceleration,
         force=force, rows=rows, p_dt=p_dt, p_slot=p_slot, p_surface=p_surface, p_goal=p_goal,
-        p_reference_joints=p_ref, p_weights=p_w)
+        p_reference_joints=p_ref, p_weights=p_w, p_stage=p_stage, p_terminal=p_terminal)
     return {"x": x, "p": p, "f": f, "g": g}, derivatives, layout
