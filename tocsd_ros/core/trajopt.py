@@ -76,6 +76,7 @@ class CandidateSolver:
     rows: np.ndarray
     solver: ca.Function
     monitor: IterateMonitor
+    warm: bool = False  # built with WARM_START_OPTIONS
 
 
 @dataclass
@@ -98,17 +99,21 @@ class BuiltProblem:
         if iterations >= MIN_TIMED_ITERATIONS:
             self.iteration_seconds = (self.iteration_seconds + [solve_time_s / iterations])[-RECENT_SOLVES:]
 
-    def solver_for(self, rows: np.ndarray) -> CandidateSolver:
+    def solver_for(self, rows: np.ndarray, warm: bool = False) -> CandidateSolver:
         """The solver on these rows of g, built from the problem's derivatives (a few hundredths of a
-        second) unless the last candidate used the same rows."""
-        if self.current is not None and np.array_equal(self.current.rows, rows):
+        second) unless the last solve used the same rows and start. ``warm``: Ipopt starts from the given
+        iterate and multipliers as they are (``WARM_START_OPTIONS``)."""
+        if self.current is not None and np.array_equal(self.current.rows, rows) and self.current.warm == warm:
             return self.current
         self.current = None  # the previous solver's workspace goes before the next one's is allocated
         release_freed_memory()
         nlp, derivatives = restricted_to_rows(self.nlp, self.derivatives, rows, self.layout.n_g)
         monitor = IterateMonitor(self.layout.n_x, len(rows), self.layout.n_p)
-        solver = ca.nlpsol("trajopt", "ipopt", nlp, {**self.options, **derivatives, "iteration_callback": monitor})
-        self.current = CandidateSolver(rows, solver, monitor)
+        options = {**self.options, **derivatives, "iteration_callback": monitor}
+        if warm:
+            options["ipopt"] = {**options["ipopt"], **WARM_START_OPTIONS}
+        solver = ca.nlpsol("trajopt", "ipopt", nlp, options)
+        self.current = CandidateSolver(rows, solver, monitor, warm)
         return self.current
 
 
@@ -259,6 +264,14 @@ def solver_options(settings: TrajOptSettings) -> dict:
             "tol": 1e-6, "constr_viol_tol": 1e-7,
             "mu_strategy": settings.mu_strategy, "mu_init": settings.mu_init}
 
+
+# A continuation starts from an iterate of the same problem and its multipliers. Ipopt's defaults re-estimate
+# the multipliers and push the start 1e-2 into the bounds at mu_init 0.1, which walked a near miss away
+# from its iterate: handrails seed 7's candidate 2.3, one row short, went from inf_pr 2e-5 to 6e-2 while
+# mu rose to 1e3, and was still one row short after 100 iterations.
+WARM_START_OPTIONS = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9, "warm_start_bound_frac": 1e-9,
+                      "warm_start_slack_bound_push": 1e-9, "warm_start_slack_bound_frac": 1e-9,
+                      "warm_start_mult_bound_push": 1e-9, "mu_init": 1e-4}
 
 # Built problems a process keeps, least recently used dropped first (with the Ipopt instance of each). A
 # plan's candidates share one shape, but a long-lived worker serving other tasks (robots, phase counts,
@@ -946,7 +959,7 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     setup = setup_candidate(robot, environment, goal, schedule, settings, problem.layout, shape, warm_start,
                             clearance_margins)
     args = setup["args"]
-    candidate = problem.solver_for(solved_rows(args, settings.drop_unused_rows))
+    candidate = problem.solver_for(solved_rows(args, settings.drop_unused_rows), warm="lam_g0" in args)
     setup_time = time.perf_counter() - start
     budget = settings.max_solver_iterations if max_iterations is None else max_iterations
     requested_limit_s = time_limit_s
