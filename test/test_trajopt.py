@@ -449,6 +449,18 @@ def test_warm_start_converges_faster(walk_other: TrajOptResult, robot: RobotMode
     assert warm.stats.iterations < walk_other.stats.iterations
 
 
+def test_a_warm_start_begins_where_its_iterate_is(walk_other: TrajOptResult, robot: RobotModel, flat) -> None:
+    # started from a converged solution with its multipliers, Ipopt's first iterate is that solution (no push
+    # into the bounds, no new multiplier estimate), so the continuation stops there, feasible
+    schedule = walk_other.trajectory.schedule
+    again = trajopt.solve_schedule(flat, TaskGoal(WALK, True), schedule, TANGENT, max_iterations=ITERATIONS,
+                                   warm_start=walk_other.warm_start)
+    problem = trajopt.get_problem(robot, trajopt.shape_for(robot, flat, schedule, TANGENT), TANGENT)
+    assert problem.current.warm
+    assert again.violations == 0 and again.stats.iterations == 0, (again.violated_groups, again.stats.iterations)
+    assert again.warm_start["x"] == pytest.approx(walk_other.warm_start["x"], abs=1e-6)
+
+
 def test_a_retimed_solution_is_the_same_path_at_the_new_pace(walk_tangent: TrajOptResult, robot: RobotModel,
                                                              flat) -> None:
     solved = walk_tangent.trajectory.schedule

@@ -1033,7 +1033,7 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
         # Feasible at the nodes only: the first feasible iterate is barely so, and optimising on from it
         # smooths the motion. A near miss: optimise on until feasible (its own check between the nodes
         # may then continue it within the same iterations: no further extension). Kept only if it ends
-        # better (Ipopt first pushes the start off its bounds); its time limit follows the iterations it
+        # better (Ipopt may wander off a better iterate); its time limit follows the iterations it
         # gets, as a candidate's does, within what the solve's limit leaves. A continuation whose motion
         # still fails between the nodes is repaired again from what its own check found (raising the
         # clearance around a penetration moved a Go2 foot's path and its force residual went over); each
@@ -1044,6 +1044,7 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
         # within this solve's own limit (a final continuation's 270 s, what a parent left a repair), else
         # within the candidates' cap
         cap_s = settings.candidate_time_limit_s if requested_limit_s is None else requested_limit_s
+        del candidate  # the continuation builds its own Ipopt: this one's workspace goes first
         more = _optimise_on(environment, goal, schedule, continuation, robot_name, left, warm, penalty,
                             cap_s - solve_time, solve_stats,
                             stop_when_feasible=near_miss, clearance_margins=margins,
