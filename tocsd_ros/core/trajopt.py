@@ -970,7 +970,7 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     progress = progress_check(settings) if warm_start is None and stop_when_feasible else None
     rows = candidate.rows
     solver_args = {**args, "lbg": args["lbg"][rows], "ubg": args["ubg"][rows]}
-    if "lam_g0" in args:
+    if candidate.warm:
         solver_args["lam_g0"] = args["lam_g0"][rows]
     candidate.monitor.reset(budget, solver_args, settings.violation_tolerance, stop_when_feasible, time_limit_s,
                             progress)
