@@ -19,6 +19,7 @@ import worker_jobs as jobs  # noqa: E402
 
 from tocsd_ros.core.workers import (  # noqa: E402
     EvalFailure,
+    SINGLE_THREAD_ENV,
     ProcessExecutor,
     make_executor,
 )
@@ -145,6 +146,14 @@ def test_workers_start_with_single_threaded_blas(monkeypatch: pytest.MonkeyPatch
         assert b"OMP_NUM_THREADS=1" in environ and b"OPENBLAS_NUM_THREADS=1" in environ
     assert os.environ["OMP_NUM_THREADS"] == "8"  # the parent's environment is restored
     assert not alive(pid)
+
+
+def test_workers_hand_large_freed_blocks_back_to_the_system() -> None:
+    # a worker's peak otherwise grows with the solves it has run (workers.HEAP_ENV)
+    with ProcessExecutor(workers=1) as executor:
+        assert executor.evaluate(jobs.freed_block_returned_mb, [None]) == [pytest.approx(8.0, abs=0.5)]
+    with ProcessExecutor(workers=1, env=SINGLE_THREAD_ENV) as glibc_defaults:
+        assert glibc_defaults.evaluate(jobs.freed_block_returned_mb, [None]) == [pytest.approx(0.0, abs=0.5)]
 
 
 def test_initializer_runs_in_each_worker() -> None:

@@ -58,3 +58,25 @@ def failing_initializer() -> None:
 
 def return_unpicklable(_: Any) -> Any:
     return lambda: None
+
+
+def freed_block_returned_mb(_: Any) -> float:
+    """Resident MB handed back when an 8 MiB array is freed with small blocks allocated after it, once a
+    16 MiB one has come and gone: glibc's adaptive threshold then serves 8 MiB from the heap, which the
+    small blocks above it keep from shrinking (0 MB); mapped on its own, it is all returned (8 MB)."""
+    import numpy as np
+
+    def resident_mb() -> float:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+    del _
+    larger = np.ones(2 * 2**20)
+    del larger
+    block = np.ones(2**20)
+    above = [np.ones(1000) for _ in range(100)]
+    before = resident_mb()
+    del block
+    returned = resident_mb() - before
+    del above
+    return -returned

@@ -44,6 +44,12 @@ SINGLE_THREAD_ENV: dict[str, str] = {
     "VECLIB_MAXIMUM_THREADS": "1",
     "NUMEXPR_NUM_THREADS": "1",
 }
+# glibc keeps freed heap pages for reuse, so a long-lived worker's peak grows with the solves it has run
+# (handrails set, 1c90cb6: 477 MB in seed 1, 499.5 MB from seed 2 on, 521 MB from seed 7's near-miss
+# continuation on). Blocks of 4 MiB and more (Ipopt's and MUMPS' matrices and factors) mapped on their own
+# go back to the system when freed (1 MiB: a fifth slower, their pages faulted in at every factorisation).
+HEAP_ENV: dict[str, str] = {"MALLOC_MMAP_THRESHOLD_": str(4 * 2**20)}
+WORKER_ENV: dict[str, str] = {**SINGLE_THREAD_ENV, **HEAP_ENV}
 
 # How often evaluate() re-checks should_stop() while waiting for results.
 _STOP_POLL_S = 0.05
@@ -281,7 +287,7 @@ class ProcessExecutor(_ExecutorBase):
         self._ctx = get_context("spawn")
         self._initializer = initializer
         self._initargs = initargs
-        self._env = dict(SINGLE_THREAD_ENV if env is None else env)
+        self._env = dict(WORKER_ENV if env is None else env)
         self._closed = False
         self._pool: list[_Worker] = []
         try:
@@ -514,7 +520,7 @@ class DaskExecutor(_ExecutorBase):
             n = workers if workers is not None else (os.cpu_count() or 1)
             self._cluster = LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=None, env=dict(SINGLE_THREAD_ENV),
+                dashboard_address=None, env=dict(WORKER_ENV),
                 # A crashing candidate must not be retried on other workers (default: 3).
                 scheduler_kwargs={"allowed_failures": 0},
             )
