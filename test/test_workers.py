@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 import threading
 import time
@@ -19,7 +20,6 @@ import worker_jobs as jobs  # noqa: E402
 
 from tocsd_ros.core.workers import (  # noqa: E402
     EvalFailure,
-    SINGLE_THREAD_ENV,
     ProcessExecutor,
     make_executor,
 )
@@ -152,8 +152,12 @@ def test_workers_hand_large_freed_blocks_back_to_the_system() -> None:
     # a worker's peak otherwise grows with the solves it has run (workers.HEAP_ENV)
     with ProcessExecutor(workers=1) as executor:
         assert executor.evaluate(jobs.freed_block_returned_mb, [None]) == [pytest.approx(8.0, abs=0.5)]
-    with ProcessExecutor(workers=1, env=SINGLE_THREAD_ENV) as glibc_defaults:
-        assert glibc_defaults.evaluate(jobs.freed_block_returned_mb, [None]) == [pytest.approx(0.0, abs=0.5)]
+    # the same job in a process started with glibc's defaults keeps the block (a dask cluster leaves its
+    # MALLOC_TRIM_THRESHOLD_ in this process's environment, which also fixes glibc's threshold)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    defaults = subprocess.run([sys.executable, "-c", "import worker_jobs; print(worker_jobs.freed_block_returned_mb(None))"],
+                              cwd=Path(jobs.__file__).parent, env=env, capture_output=True, text=True, check=True)
+    assert float(defaults.stdout) == pytest.approx(0.0, abs=0.5)
 
 
 def test_initializer_runs_in_each_worker() -> None:
