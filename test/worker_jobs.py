@@ -66,17 +66,12 @@ def freed_block_returned_mb(_: Any) -> float:
     small blocks above it keep from shrinking (0 MB); mapped on its own, it is all returned (8 MB)."""
     import numpy as np
 
-    def resident_mb() -> float:
-        with open("/proc/self/statm") as f:
-            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    from tocsd_ros.core.result import current_rss_mb
 
-    del _
     larger = np.ones(2 * 2**20)
     del larger
     block = np.ones(2**20)
-    above = [np.ones(1000) for _ in range(100)]
-    before = resident_mb()
+    above = [np.ones(1000) for _ in range(100)]  # alive above the block until it is freed
+    before = current_rss_mb()
     del block
-    returned = resident_mb() - before
-    del above
-    return -returned
+    return before - current_rss_mb()

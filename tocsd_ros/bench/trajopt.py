@@ -25,7 +25,7 @@ from ..core import trajopt
 from ..core.environment import make_environment
 from ..core.errors import PlanningError
 from ..core.params import PARAMETERIZATIONS, load_scenario
-from ..core.result import process_peak_rss_mb
+from ..core.result import current_rss_mb, process_peak_rss_mb
 from ..core.robot import load_robot
 from ..core.schedule import ContactSchedule, make_phase, phase_from_dict
 from ..core.verify import physics_check
@@ -94,12 +94,6 @@ def bench_record(scenario_name: str, parameterization: str, repeats: int, linear
             "ct_max_node_defect": check.ct_max_node_defect,
             "rss_after_solves_mb": current_rss_mb(),
             "peak_rss_mb": process_peak_rss_mb()}
-
-
-def current_rss_mb() -> float:
-    """Resident memory now (a worker's steady state between candidates)."""
-    with open("/proc/self/statm") as statm:
-        return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
 
 
 def _format(r: dict) -> str:

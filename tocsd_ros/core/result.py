@@ -1,6 +1,7 @@
 """In-memory result types shared by the TO, the planner, recording, figures and the ROS layer."""
 from __future__ import annotations
 
+import os
 import resource
 from dataclasses import dataclass, field
 
@@ -104,6 +105,12 @@ class PhysicsCheck:
 def process_peak_rss_mb() -> float:
     """This process's resident-memory high-water mark (Linux ru_maxrss is in KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def current_rss_mb() -> float:
+    """Resident memory now (a worker's steady state between candidates)."""
+    with open("/proc/self/statm") as statm:
+        return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
 
 
 @dataclass
