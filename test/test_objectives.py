@@ -13,6 +13,7 @@ from tocsd_ros.core.objectives import Objective, integrated_squared_torque
 from tocsd_ros.core.planner import Planner, Progress, request_for_scenario
 from tocsd_ros.core.result import SolveStats, Trajectory, TrajOptResult
 from tocsd_ros.core.robot import load_robot
+from tocsd_ros.core.schedule import schedule_to_dicts
 from tocsd_ros.core.workers import SerialExecutor
 
 TALOS = load_robot("talos")
@@ -106,6 +107,51 @@ def test_min_time_retimes_the_kept_plan_after_the_first_feasible_one(monkeypatch
     for c in retimed:
         assert (c.violations == 0) == all(p["duration"] >= 0.3 for p in c.schedule[1:-1])
     assert result.objective_value <= duration(kept)
+
+
+OWN_ITERATE = "multipliers of the candidate's own last iterate"
+SLOW_PHASE_S = 0.4
+
+
+class NearMissRetimingExecutor(SerialExecutor):
+    """The stand-in, except that a retimed plan ends one row short, and optimised on from its own iterate
+    (its outcome's warm start) it becomes feasible; records each payload's iteration budget."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.budgets: list[tuple[tuple, int]] = []
+
+    def evaluate(self, fn, payloads, on_result=None, should_stop=None, should_interrupt=None):
+        def evaluation(payload) -> TrajOptResult:
+            self.budgets.append((payload.schedule, payload.max_iterations))
+            result = cheap_evaluation(payload)
+            warm = payload.warm_start or {}
+            # sampled members: feasible only with every free phase of at least SLOW_PHASE_S, so that no
+            # sampled plan undercuts a retimed one
+            slow = sum(1 for p in payload.schedule if not p.fixed and p.duration < SLOW_PHASE_S)
+            violations = 1 if "retimed_from" in warm else 0 if warm.get("lam_g") == OWN_ITERATE else slow
+            return TrajOptResult(violations, payload.penalty * violations, {}, result.stats, result.trajectory,
+                                 {"x": None, "lam_x": None, "lam_g": OWN_ITERATE})
+        return super().evaluate(evaluation, payloads, on_result, should_stop, should_interrupt)
+
+
+def test_min_time_optimises_a_retimed_near_miss_on_from_its_own_iterate(monkeypatch) -> None:
+    monkeypatch.setattr(planner_module, "physics_check", lambda *args: None)
+    request = request_for_scenario("flat", {"search": {"population_size": 6, "elites": 3, "max_iterations": 4,
+                                                       "free_phases": 3, "seed": 4, "objective": "min_time",
+                                                       "polish": False}})
+    executor = NearMissRetimingExecutor()
+    result = Planner(executor).plan(request)
+    by_key = {(c.iteration, c.index): c for c in result.candidates}
+    continued = [c for c in result.candidates if c.origin == "retimed_continued"]
+    assert continued and all(c.index == 0 for c in continued)
+    for c in continued:
+        tried = by_key[(c.iteration - 1, 0)]  # the retimed member it continues, one iteration before
+        assert tried.origin == "retimed" and tried.violations == 1 and c.schedule == tried.schedule
+        assert c.violations == 0  # optimised on from its own iterate (the stand-in's marker)
+    budgets = [n for schedule, n in executor.budgets if schedule_to_dicts(schedule) == continued[0].schedule]
+    assert request.scenario.trajopt.final_continuation_iterations in budgets
+    assert result.objective_value == pytest.approx(min(duration(c) for c in result.candidates if c.violations == 0))
 
 
 def test_min_time_returns_a_feasible_plan_over_shorter_infeasible_ones(monkeypatch) -> None:

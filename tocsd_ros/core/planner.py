@@ -8,7 +8,8 @@ member; ``min_time`` / ``min_effort`` run all iterations (or to the time limit) 
 feasible plan so far (an anytime planner: every progress report carries its objective value); under
 ``min_time`` one member of every population after the first feasible plan is that plan retimed (its
 schedule with shorter free phases, warm-started from its solution: CEM-MD alone rarely samples a
-shorter feasible sequence within its budget). A search that ends without a feasible plan optimises its
+shorter feasible sequence within its budget); a retimed member that ends a near miss is optimised on
+from its own iterate as the next population's member instead of a smaller retiming. A search that ends without a feasible plan optimises its
 best candidate on when that one is a near miss (the final continuation). The kept plan is then re-solved,
 warm-started from its own solution with a larger budget (kept only if it ranks at least as well), and
 re-checked with Pinocchio.
@@ -97,7 +98,9 @@ class CandidateRecord:
     solver_iterations: int | None
     solve_time_s: float | None
     violated_groups: dict[str, int]
-    origin: str = "sampled"  # or "retimed": the kept plan's schedule with shorter free phases (min_time)
+    # or "retimed": the kept plan's schedule with shorter free phases (min_time); "retimed_continued": a
+    # retimed member that ended a near miss, optimised on from its own iterate
+    origin: str = "sampled"
     peak_rss_mb: float | None = None  # the solving worker's resident-memory high-water mark after it
 
 
@@ -285,6 +288,8 @@ class _PlanRun:
         self.best_key = (0, 0)  # (iteration, index) of the best candidate
         self.retime_factor = RETIME_FIRST_FACTOR
         self.retimed_plan: tuple[int, int] | None = None  # the kept plan the factor applies to
+        # a retimed member that ended a near miss: (codes, log durations, its warm start), continued next
+        self.retimed_near_miss: tuple[np.ndarray, np.ndarray, dict] | None = None
         self.objective_history: list[tuple[float, int, float]] = []
         self.worst_fitness: float | None = None
         self.best_per_iteration: list[int] = []
@@ -374,25 +379,32 @@ class _PlanRun:
         base = self.worst_fitness if self.worst_fitness is not None else self.search.violation_penalty * 1e6
         return base - self.search.failure_penalty
 
-    def _evaluate(self, schedules: list[ContactSchedule], warm_starts: dict[int, dict] | None = None
-                  ) -> list[CandidateRecord]:
-        """Score the schedules; ``warm_starts[i]`` starts schedule i from a known solution (a retimed plan)."""
+    def _evaluate(self, schedules: list[ContactSchedule], warm_starts: dict[int, dict] | None = None,
+                  origins: dict[int, str] | None = None, iterations: dict[int, int] | None = None
+                  ) -> tuple[list[CandidateRecord], dict[int, TrajOptResult]]:
+        """Score the schedules; ``warm_starts[i]`` starts schedule i from a known solution (a retimed plan),
+        ``origins[i]`` labels it (default "retimed" with a warm start, else "sampled"), ``iterations[i]`` is
+        its iteration budget (default the candidates'). Returns the records and the outcomes of the
+        warm-started schedules."""
         records: dict[int, CandidateRecord] = {}
-        warm_starts = warm_starts or {}
+        warm_starts, origins, iterations = warm_starts or {}, origins or {}, iterations or {}
+        warm_outcomes: dict[int, TrajOptResult] = {}
 
         def on_result(index: int, outcome: object) -> None:
             if isinstance(outcome, EvalFailure) and outcome.reason == "cancelled":
                 return  # not evaluated: it must not count as a scored candidate
-            origin = "retimed" if index in warm_starts else "sampled"
+            origin = origins.get(index, "retimed" if index in warm_starts else "sampled")
             records[index] = self._record(index, schedules[index], outcome, origin)
+            if index in warm_starts and isinstance(outcome, TrajOptResult):
+                warm_outcomes[index] = outcome
             self._report(records[index])
 
-        payloads = [self._payload(s, warm_start=warm_starts.get(i)) for i, s in enumerate(schedules)]
+        payloads = [self._payload(s, iterations.get(i), warm_start=warm_starts.get(i)) for i, s in enumerate(schedules)]
         self.executor.evaluate(evaluate_candidate, payloads, on_result=on_result,
                                should_stop=lambda: self._stop_requested() or self._done(),
                                # candidates still running once the objective is met would only delay the plan
                                should_interrupt=lambda: self._stop_requested() or self._done())
-        return [records.get(i) for i in range(len(schedules))]
+        return [records.get(i) for i in range(len(schedules))], warm_outcomes
 
     def _done(self) -> bool:
         """The objective is met: a feasible plan under ``feasibility``; never before the end otherwise."""
@@ -424,17 +436,28 @@ class _PlanRun:
                 if s.weight_bearing_phases != "off":
                     population.discrete[:] = [self._weight_bearing(cem, codes, logs)
                                               for codes, logs in zip(population.discrete, population.continuous)]
-                retimed = self._retimed_member(s) if self.objective.retimes_kept_plan else None
-                warm_starts = {}
-                if retimed is not None:  # in place of a sample: the population keeps its size
+                continued, self.retimed_near_miss = self.retimed_near_miss, None
+                retimed = self._retimed_member(s) if self.objective.retimes_kept_plan and continued is None else None
+                warm_starts, origins, iterations = {}, {}, {}
+                if continued is not None:  # in place of a sample: the population keeps its size
+                    population.discrete[0], population.continuous[0], warm_starts[0] = continued
+                    origins[0], iterations[0] = "retimed_continued", self.scenario.trajopt.final_continuation_iterations
+                elif retimed is not None:
                     population.discrete[0], population.continuous[0] = retimed
                     warm_starts[0] = {"x": self.best.warm_start.get("x"),
                                       "retimed_from": self.best.trajectory.schedule}
                 schedules = [decode_member(population.discrete[m], population.continuous[m], ee, self.leading,
                                            self.trailing) for m in range(len(population))]
-                records = self._evaluate(schedules, warm_starts)
-                if retimed is not None and records[0] is not None and self.best_key != (iteration, 0):
-                    self.retime_factor = math.sqrt(self.retime_factor)  # too fast: try a smaller step
+                records, warm_outcomes = self._evaluate(schedules, warm_starts, origins, iterations)
+                if (retimed is not None or continued is not None) and records[0] is not None \
+                        and self.best_key != (iteration, 0):
+                    outcome = warm_outcomes.get(0)
+                    if retimed is not None and outcome is not None and self._near_miss(outcome) \
+                            and self.objective.value(0, outcome.trajectory) < self.best_objective():
+                        # a few rows short: optimising on from its iterate costs less than a new try
+                        self.retimed_near_miss = (*retimed, outcome.warm_start)
+                    else:
+                        self.retime_factor = math.sqrt(self.retime_factor)  # too fast: try a smaller step
                 self.best_per_iteration.append(self.best.violations if self.best else -1)
                 if self._done():
                     break
@@ -446,6 +469,9 @@ class _PlanRun:
         final_continuation = self._final_continuation()
         polish = self._polish()
         return self._result(polish, final_continuation)
+
+    def _near_miss(self, outcome: TrajOptResult) -> bool:
+        return 0 < outcome.violations <= self.scenario.trajopt.near_miss_violations
 
     def _weight_bearing(self, cem: CemMD, codes: np.ndarray, log_durations: np.ndarray) -> np.ndarray:
         return weight_bearing_codes_of_member(self.robot, self.request.environment, codes, log_durations,
