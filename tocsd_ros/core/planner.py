@@ -9,10 +9,10 @@ feasible plan so far (an anytime planner: every progress report carries its obje
 ``min_time`` one member of every population after the first feasible plan is that plan retimed (its
 schedule with shorter free phases, warm-started from its solution: CEM-MD alone rarely samples a
 shorter feasible sequence within its budget); a retimed member that ends a near miss is optimised on
-from its own iterate as the next population's member instead of a smaller retiming. A search that ends without a feasible plan optimises its
-best candidate on when that one is a near miss (the final continuation). The kept plan is then re-solved,
-warm-started from its own solution with a larger budget (kept only if it ranks at least as well), and
-re-checked with Pinocchio.
+from its own iterate as the next population's member instead of a smaller retiming. A search that ends
+without a feasible plan optimises its best candidate on when that one is a near miss (the final
+continuation). The kept plan is then re-solved, warm-started from its own solution with a larger budget
+(kept only if it ranks at least as well), and re-checked with Pinocchio.
 """
 from __future__ import annotations
 
@@ -399,7 +399,8 @@ class _PlanRun:
                 warm_outcomes[index] = outcome
             self._report(records[index])
 
-        payloads = [self._payload(s, iterations.get(i), warm_start=warm_starts.get(i)) for i, s in enumerate(schedules)]
+        payloads = [self._payload(s, iterations.get(i), warm_start=warm_starts.get(i))
+                    for i, s in enumerate(schedules)]
         self.executor.evaluate(evaluate_candidate, payloads, on_result=on_result,
                                should_stop=lambda: self._stop_requested() or self._done(),
                                # candidates still running once the objective is met would only delay the plan
