@@ -86,6 +86,14 @@ def evaluate_candidate(payload: CandidatePayload) -> TrajOptResult:
 add_interrupt_hook(interrupt_running_solves)
 
 
+@dataclass(frozen=True)
+class WarmMember:
+    """A population member started from a known solution instead of the TO's guess."""
+    warm_start: dict
+    origin: str = "retimed"
+    max_iterations: int | None = None  # None: the candidates' budget
+
+
 @dataclass
 class CandidateRecord:
     iteration: int
@@ -379,28 +387,25 @@ class _PlanRun:
         base = self.worst_fitness if self.worst_fitness is not None else self.search.violation_penalty * 1e6
         return base - self.search.failure_penalty
 
-    def _evaluate(self, schedules: list[ContactSchedule], warm_starts: dict[int, dict] | None = None,
-                  origins: dict[int, str] | None = None, iterations: dict[int, int] | None = None
+    def _evaluate(self, schedules: list[ContactSchedule], warm: dict[int, WarmMember] | None = None
                   ) -> tuple[list[CandidateRecord], dict[int, TrajOptResult]]:
-        """Score the schedules; ``warm_starts[i]`` starts schedule i from a known solution (a retimed plan),
-        ``origins[i]`` labels it (default "retimed" with a warm start, else "sampled"), ``iterations[i]`` is
-        its iteration budget (default the candidates'). Returns the records and the outcomes of the
-        warm-started schedules."""
+        """Score the schedules; ``warm[i]`` starts schedule i from a known solution. Returns the records
+        and the outcomes of the warm-started schedules."""
         records: dict[int, CandidateRecord] = {}
-        warm_starts, origins, iterations = warm_starts or {}, origins or {}, iterations or {}
+        warm = warm or {}
         warm_outcomes: dict[int, TrajOptResult] = {}
 
         def on_result(index: int, outcome: object) -> None:
             if isinstance(outcome, EvalFailure) and outcome.reason == "cancelled":
                 return  # not evaluated: it must not count as a scored candidate
-            origin = origins.get(index, "retimed" if index in warm_starts else "sampled")
+            origin = warm[index].origin if index in warm else "sampled"
             records[index] = self._record(index, schedules[index], outcome, origin)
-            if index in warm_starts and isinstance(outcome, TrajOptResult):
+            if index in warm and isinstance(outcome, TrajOptResult):
                 warm_outcomes[index] = outcome
             self._report(records[index])
 
-        payloads = [self._payload(s, iterations.get(i), warm_start=warm_starts.get(i))
-                    for i, s in enumerate(schedules)]
+        payloads = [self._payload(s, warm[i].max_iterations, warm[i].warm_start) if i in warm
+                    else self._payload(s) for i, s in enumerate(schedules)]
         self.executor.evaluate(evaluate_candidate, payloads, on_result=on_result,
                                should_stop=lambda: self._stop_requested() or self._done(),
                                # candidates still running once the objective is met would only delay the plan
@@ -439,17 +444,18 @@ class _PlanRun:
                                               for codes, logs in zip(population.discrete, population.continuous)]
                 continued, self.retimed_near_miss = self.retimed_near_miss, None
                 retimed = self._retimed_member(s) if self.objective.retimes_kept_plan and continued is None else None
-                warm_starts, origins, iterations = {}, {}, {}
+                warm: dict[int, WarmMember] = {}
                 if continued is not None:  # in place of a sample: the population keeps its size
-                    population.discrete[0], population.continuous[0], warm_starts[0] = continued
-                    origins[0], iterations[0] = "retimed_continued", self.scenario.trajopt.final_continuation_iterations
+                    population.discrete[0], population.continuous[0], own_iterate = continued
+                    warm[0] = WarmMember(own_iterate, "retimed_continued",
+                                         self.scenario.trajopt.final_continuation_iterations)
                 elif retimed is not None:
                     population.discrete[0], population.continuous[0] = retimed
-                    warm_starts[0] = {"x": self.best.warm_start.get("x"),
-                                      "retimed_from": self.best.trajectory.schedule}
+                    warm[0] = WarmMember({"x": self.best.warm_start.get("x"),
+                                          "retimed_from": self.best.trajectory.schedule})
                 schedules = [decode_member(population.discrete[m], population.continuous[m], ee, self.leading,
                                            self.trailing) for m in range(len(population))]
-                records, warm_outcomes = self._evaluate(schedules, warm_starts, origins, iterations)
+                records, warm_outcomes = self._evaluate(schedules, warm)
                 if (retimed is not None or continued is not None) and records[0] is not None \
                         and self.best_key != (iteration, 0):
                     outcome = warm_outcomes.get(0)
@@ -503,8 +509,8 @@ class _PlanRun:
         budget, within the workers' hard timeout and what the plan's time limit leaves."""
         t = self.scenario.trajopt
         best = self.best
-        if (best is None or best.feasible or not 0 < best.violations <= t.near_miss_violations
-                or t.final_continuation_iterations == 0 or self._stop_requested()):
+        if best is None or not self._near_miss(best) or t.final_continuation_iterations == 0 \
+                or self._stop_requested():
             return None
         time_limit = min(t.candidate_time_limit_s * t.final_continuation_iterations / t.max_solver_iterations,
                          HARD_TIMEOUT_SHARE * self.search.candidate_timeout_s)
