@@ -15,6 +15,7 @@ from tocsd_ros.core.result import SolveStats, Trajectory, TrajOptResult
 from tocsd_ros.core.robot import load_robot
 from tocsd_ros.core.schedule import schedule_to_dicts
 from tocsd_ros.core.workers import SerialExecutor
+from tocsd_ros.progress import stage_text
 
 TALOS = load_robot("talos")
 
@@ -73,7 +74,11 @@ def test_feasibility_stops_at_the_first_feasible_iteration(monkeypatch) -> None:
 def test_min_time_runs_every_iteration_and_keeps_the_shortest_feasible_plan(monkeypatch) -> None:
     result, progress = plan(monkeypatch, "min_time")
     assert result.code is ErrorCode.SUCCESS and result.feasible
-    assert result.cem_iterations == 4 and result.evaluations == 24  # feasible in iteration 1, went on
+    # feasible in iteration 1, went on; after the last population, its retimed member optimised on alone
+    # when it ended a near miss (indexed after the population's 6 members)
+    after_search = [c for c in result.candidates if c.index == 6]
+    assert result.cem_iterations == 4 and result.evaluations == 24 + len(after_search)
+    assert all(c.iteration == 4 and c.origin == "retimed_continued" for c in after_search)
     assert any(c.violations == 0 for c in result.candidates if c.iteration == 1)
     feasible = [c for c in result.candidates if c.violations == 0]
     shortest = min(duration(c) for c in feasible)
@@ -96,7 +101,7 @@ def test_min_time_retimes_the_kept_plan_after_the_first_feasible_one(monkeypatch
     retimed = [c for c in result.candidates if c.origin == "retimed"]
     # feasible in iteration 1: each later population has the kept plan retimed in place of one sample
     assert [c.iteration for c in retimed] == [2, 3, 4] and all(c.index == 0 for c in retimed)
-    assert len(result.candidates) == 24
+    assert len([c for c in result.candidates if c.index < 6]) == 24
     iteration_1 = [c for c in result.candidates if c.iteration == 1 and c.violations == 0]
     kept = max(iteration_1, key=lambda c: (c.fitness, -c.index))
     free = [p["duration"] for p in kept.schedule[1:-1]]
@@ -141,17 +146,29 @@ def test_min_time_optimises_a_retimed_near_miss_on_from_its_own_iterate(monkeypa
                                                        "free_phases": 3, "seed": 4, "objective": "min_time",
                                                        "polish": False}})
     executor = NearMissRetimingExecutor()
-    result = Planner(executor).plan(request)
+    progress: list[Progress] = []
+    result = Planner(executor).plan(request, on_progress=progress.append)
     by_key = {(c.iteration, c.index): c for c in result.candidates}
     continued = [c for c in result.candidates if c.origin == "retimed_continued"]
-    assert continued and all(c.index == 0 for c in continued)
+    population = request.scenario.search.population_size
+    # iteration 1 feasible; 2 retimed, a near miss; 3 that one continued (member 0), kept; 4 the new plan
+    # retimed, a near miss, with no population left: continued alone after the search (index 6)
+    assert [(c.iteration, c.index) for c in continued] == [(3, 0), (4, population)]
     for c in continued:
-        tried = by_key[(c.iteration - 1, 0)]  # the retimed member it continues, one iteration before
+        # the retimed member it continues: one population before, or the last population's
+        tried = by_key[(c.iteration - 1, 0) if c.index == 0 else (c.iteration, 0)]
         assert tried.origin == "retimed" and tried.violations == 1 and c.schedule == tried.schedule
         assert c.violations == 0  # optimised on from its own iterate (the stand-in's marker)
     budgets = [n for schedule, n in executor.budgets if schedule_to_dicts(schedule) == continued[0].schedule]
     assert request.scenario.trajopt.final_continuation_iterations in budgets
     assert result.objective_value == pytest.approx(min(duration(c) for c in result.candidates if c.violations == 0))
+    assert result.objective_value == pytest.approx(duration(continued[-1]))  # the one after the search is kept
+    assert result.evaluations == 4 * population + 1
+    # a task manager is told before that last solve starts, and sees the value it brings afterwards
+    continuing = [i for i, p in enumerate(progress) if p.stage == "continuing"]
+    assert len(continuing) == 1 and progress[continuing[0]].feasible_found
+    assert "retimed near miss" in stage_text(progress[continuing[0]])
+    assert progress[-1].best_objective == pytest.approx(duration(continued[-1]))
 
 
 def test_min_time_returns_a_feasible_plan_over_shorter_infeasible_ones(monkeypatch) -> None:

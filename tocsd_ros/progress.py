@@ -22,6 +22,8 @@ def stage_text(progress: PlanProgress) -> str | None:
     """The line a report of a stage other than searching gets (None: a search report)."""
     if progress.stage == STAGE_COMPILING:
         return "compiling this robot's derivatives (once a machine, minutes of gcc; not counted against the time limit)"
+    if progress.stage == STAGE_CONTINUING and progress.feasible_found:  # min_time's last retimed near miss
+        return f"optimising the last retimed near miss on (kept plan: {objective_text(progress)})"
     if progress.stage == STAGE_CONTINUING:
         return f"no feasible candidate; optimising the best one on ({progress.best_violations} violations)"
     return None

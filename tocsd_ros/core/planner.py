@@ -9,10 +9,11 @@ feasible plan so far (an anytime planner: every progress report carries its obje
 ``min_time`` one member of every population after the first feasible plan is that plan retimed (its
 schedule with shorter free phases, warm-started from its solution: CEM-MD alone rarely samples a
 shorter feasible sequence within its budget); a retimed member that ends a near miss is optimised on
-from its own iterate as the next population's member instead of a smaller retiming. A search that ends
-without a feasible plan optimises its best candidate on when that one is a near miss (the final
-continuation). The kept plan is then re-solved, warm-started from its own solution with a larger budget
-(kept only if it ranks at least as well), and re-checked with Pinocchio.
+from its own iterate as the next population's member instead of a smaller retiming (after the last
+population: alone, once the search is over). A search that ends without a feasible plan optimises its
+best candidate on when that one is a near miss (the final continuation). The kept plan is then
+re-solved, warm-started from its own solution with a larger budget (kept only if it ranks at least as
+well), and re-checked with Pinocchio.
 """
 from __future__ import annotations
 
@@ -92,6 +93,15 @@ class WarmMember:
     warm_start: dict
     origin: str = "retimed"
     max_iterations: int | None = None  # None: the candidates' budget
+
+
+@dataclass(frozen=True)
+class RetimedNearMiss:
+    """A retimed member that ended a near miss, shorter than the kept plan: optimised on next."""
+    codes: np.ndarray
+    log_durations: np.ndarray
+    own_iterate: dict  # its outcome's warm start: last iterate and multipliers
+    value: float  # its objective value (min_time: duration, s), to compare with the kept plan's
 
 
 @dataclass
@@ -296,8 +306,7 @@ class _PlanRun:
         self.best_key = (0, 0)  # (iteration, index) of the best candidate
         self.retime_factor = RETIME_FIRST_FACTOR
         self.retimed_plan: tuple[int, int] | None = None  # the kept plan the factor applies to
-        # a retimed member that ended a near miss: (codes, log durations, its warm start), continued next
-        self.retimed_near_miss: tuple[np.ndarray, np.ndarray, dict] | None = None
+        self.retimed_near_miss: RetimedNearMiss | None = None  # continued in the next population
         self.objective_history: list[tuple[float, int, float]] = []
         self.worst_fitness: float | None = None
         self.best_per_iteration: list[int] = []
@@ -350,6 +359,21 @@ class _PlanRun:
         return CandidatePayload(self.robot.name, self.request.environment, self.request.goal, schedule, t,
                                 max_iterations or t.max_solver_iterations, self.search.violation_penalty, warm_start,
                                 stop_when_feasible=not polish, time_limit_s=time_limit_s)
+
+    def _warm_payload(self, schedule: ContactSchedule, member: WarmMember) -> CandidatePayload:
+        """A warm member's payload; one with its own budget is a continuation, with a continuation's time."""
+        limit = None if member.max_iterations is None else self._continuation_time_limit(member.max_iterations)
+        return self._payload(schedule, member.max_iterations, member.warm_start, time_limit_s=limit)
+
+    def _continuation_time_limit(self, iterations: int) -> float:
+        """The candidates' time limit scaled to ``iterations``, within the workers' hard timeout and what the
+        plan's time limit leaves."""
+        t = self.scenario.trajopt
+        limit = min(t.candidate_time_limit_s * iterations / t.max_solver_iterations,
+                    HARD_TIMEOUT_SHARE * self.search.candidate_timeout_s)
+        if self.search.time_limit > 0:
+            limit = min(limit, self.search.time_limit - self._search_time())
+        return limit
 
     def _record(self, index: int, schedule: ContactSchedule, outcome: object, origin: str) -> CandidateRecord:
         if isinstance(outcome, TrajOptResult):
@@ -404,8 +428,7 @@ class _PlanRun:
                 warm_outcomes[index] = outcome
             self._report(records[index])
 
-        payloads = [self._payload(s, warm[i].max_iterations, warm[i].warm_start) if i in warm
-                    else self._payload(s) for i, s in enumerate(schedules)]
+        payloads = [self._warm_payload(s, warm[i]) if i in warm else self._payload(s) for i, s in enumerate(schedules)]
         self.executor.evaluate(evaluate_candidate, payloads, on_result=on_result,
                                should_stop=lambda: self._stop_requested() or self._done(),
                                # candidates still running once the objective is met would only delay the plan
@@ -446,9 +469,8 @@ class _PlanRun:
                 retimed = self._retimed_member(s) if self.objective.retimes_kept_plan and continued is None else None
                 warm: dict[int, WarmMember] = {}
                 if continued is not None:  # in place of a sample: the population keeps its size
-                    population.discrete[0], population.continuous[0], own_iterate = continued
-                    warm[0] = WarmMember(own_iterate, "retimed_continued",
-                                         self.scenario.trajopt.final_continuation_iterations)
+                    population.discrete[0], population.continuous[0] = continued.codes, continued.log_durations
+                    warm[0] = self._continued_member(continued)
                 elif retimed is not None:
                     population.discrete[0], population.continuous[0] = retimed
                     warm[0] = WarmMember({"x": self.best.warm_start.get("x"),
@@ -459,10 +481,9 @@ class _PlanRun:
                 if (retimed is not None or continued is not None) and records[0] is not None \
                         and self.best_key != (iteration, 0):
                     outcome = warm_outcomes.get(0)
-                    if retimed is not None and outcome is not None and self._near_miss(outcome) \
-                            and self.objective.value(0, outcome.trajectory) < self.best_objective():
-                        # a few rows short: optimising on from its iterate costs less than a new try
-                        self.retimed_near_miss = (*retimed, outcome.warm_start)
+                    if retimed is not None and outcome is not None and self._worth_continuing(outcome):
+                        self.retimed_near_miss = RetimedNearMiss(*retimed, outcome.warm_start,
+                                                                 self.objective.value(0, outcome.trajectory))
                     else:
                         self.retime_factor = math.sqrt(self.retime_factor)  # too fast: try a smaller step
                 self.best_per_iteration.append(self.best.violations if self.best else -1)
@@ -473,9 +494,37 @@ class _PlanRun:
                 fitness = [r.fitness if r.violations is not None else self._failure_fitness() for r in records]
                 cem.tell(Population(population.discrete, population.continuous), np.array(fitness))
                 self._report()
+            self._continue_last_retimed_near_miss()
         final_continuation = self._final_continuation()
         polish = self._polish()
         return self._result(polish, final_continuation)
+
+    def _worth_continuing(self, retimed: TrajOptResult) -> bool:
+        """A retimed member a few rows short of a plan shorter than the kept one: optimising on from its
+        iterate costs less than a new try."""
+        return (self.scenario.trajopt.final_continuation_iterations > 0 and self._near_miss(retimed)
+                and self.objective.value(0, retimed.trajectory) < self.best_objective())
+
+    def _continued_member(self, near_miss: RetimedNearMiss) -> WarmMember:
+        return WarmMember(near_miss.own_iterate, "retimed_continued",
+                          self.scenario.trajopt.final_continuation_iterations)
+
+    def _continue_last_retimed_near_miss(self) -> None:
+        """The last population's retimed member ended a near miss: no population is left to carry it, so it is
+        optimised on alone (one more evaluation of the last iteration, indexed after its members), if the
+        search was not stopped and it is still shorter than the kept plan."""
+        near_miss, self.retimed_near_miss = self.retimed_near_miss, None
+        if near_miss is None or self._stop_requested() or near_miss.value >= self.best_objective():
+            return
+        schedule = decode_member(near_miss.codes, near_miss.log_durations, self.robot.ee_names, self.leading,
+                                 self.trailing)
+        member = self._continued_member(near_miss)
+        self._report(stage=STAGE_CONTINUING)
+        outcome = self.executor.evaluate(evaluate_candidate, [self._warm_payload(schedule, member)],
+                                         should_interrupt=self._stop_requested)[0]
+        if isinstance(outcome, EvalFailure) and outcome.reason == "cancelled":
+            return
+        self._report(self._record(self.search.population_size, schedule, outcome, member.origin))
 
     def _near_miss(self, outcome: TrajOptResult) -> bool:
         return 0 < outcome.violations <= self.scenario.trajopt.near_miss_violations
@@ -512,12 +561,8 @@ class _PlanRun:
         if best is None or not self._near_miss(best) or t.final_continuation_iterations == 0 \
                 or self._stop_requested():
             return None
-        time_limit = min(t.candidate_time_limit_s * t.final_continuation_iterations / t.max_solver_iterations,
-                         HARD_TIMEOUT_SHARE * self.search.candidate_timeout_s)
-        if self.search.time_limit > 0:
-            time_limit = min(time_limit, self.search.time_limit - self._search_time())
         payload = self._payload(best.trajectory.schedule, t.final_continuation_iterations, best.warm_start,
-                                time_limit_s=time_limit)
+                                time_limit_s=self._continuation_time_limit(t.final_continuation_iterations))
         self._report(stage=STAGE_CONTINUING)
         info = self._solve_kept_again(payload, keep_ties=False)  # a tie keeps the searched candidate
         self._report()
