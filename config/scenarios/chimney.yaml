@@ -28,4 +28,11 @@ search:
   # fall: such a phase is drawn again (core/stances.py)
   weight_bearing_phases: all
 trajopt:
-  max_solver_iterations: 60
+  # Between the walls a candidate converges slowly: a three-limb climb of 1 m (each limb moved twice,
+  # 0.3 s phases) went from a largest violation of 12 to 3.6 by iterate 30 (0.70 x in the last ten, so
+  # the default check at 30 cut it), under 1 by 50, and was feasible, between the nodes too, at 191;
+  # its violation count stayed above 900 rows until iterate 100. A candidate that never converges is
+  # still far from feasible at 60 (largest 4.7 after 60 and 1.7 after 120; seed 1's best, 1 240 rows
+  # throughout). The paper's 60 iterations would judge both alike.
+  max_solver_iterations: 200
+  progress_check_iteration: 60
