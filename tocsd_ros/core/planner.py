@@ -392,6 +392,15 @@ class _PlanRun:
         self.candidates.append(record)
         return record
 
+    def _scored(self, index: int, schedule: ContactSchedule, outcome: object, origin: str) -> CandidateRecord | None:
+        """Record and report one evaluation; None for one cancelled before it was scored (it must not count
+        as a scored candidate)."""
+        if isinstance(outcome, EvalFailure) and outcome.reason == "cancelled":
+            return None
+        record = self._record(index, schedule, outcome, origin)
+        self._report(record)
+        return record
+
     def _ranks_above(self, outcome: TrajOptResult, fitness: float, key: tuple[int, int]) -> bool:
         """Feasible before infeasible, then by fitness; ties go to the earlier candidate, not to whichever
         worker finished first."""
@@ -420,13 +429,12 @@ class _PlanRun:
         warm_outcomes: dict[int, TrajOptResult] = {}
 
         def on_result(index: int, outcome: object) -> None:
-            if isinstance(outcome, EvalFailure) and outcome.reason == "cancelled":
-                return  # not evaluated: it must not count as a scored candidate
-            origin = warm[index].origin if index in warm else "sampled"
-            records[index] = self._record(index, schedules[index], outcome, origin)
+            record = self._scored(index, schedules[index], outcome, warm[index].origin if index in warm else "sampled")
+            if record is None:
+                return
+            records[index] = record
             if index in warm and isinstance(outcome, TrajOptResult):
                 warm_outcomes[index] = outcome
-            self._report(records[index])
 
         payloads = [self._warm_payload(s, warm[i]) if i in warm else self._payload(s) for i, s in enumerate(schedules)]
         self.executor.evaluate(evaluate_candidate, payloads, on_result=on_result,
@@ -522,9 +530,7 @@ class _PlanRun:
         self._report(stage=STAGE_CONTINUING)
         outcome = self.executor.evaluate(evaluate_candidate, [self._warm_payload(schedule, member)],
                                          should_interrupt=self._stop_requested)[0]
-        if isinstance(outcome, EvalFailure) and outcome.reason == "cancelled":
-            return
-        self._report(self._record(self.search.population_size, schedule, outcome, member.origin))
+        self._scored(self.search.population_size, schedule, outcome, member.origin)
 
     def _near_miss(self, outcome: TrajOptResult) -> bool:
         return 0 < outcome.violations <= self.scenario.trajopt.near_miss_violations
