@@ -220,12 +220,29 @@ def test_penetration_sites_name_interval_body_surface_and_depth(robot: RobotMode
     box = make_surface("box", sole + [0, 0, 0.03], UP, X, 0.05, 0.05, 0.8, thickness=0.2)
     env = Environment("", (box,))
     tr = still(robot, standing_q, 3, "first_order_hold")
-    values, sites = continuous_check_and_sites(robot, env, tr, 0.01)
+    between = continuous_check_and_sites(robot, env, tr, 0.01, np.inf)
+    values, sites = between.values, between.penetration_sites
     assert values == continuous_check(robot, env, tr)
     assert [(s.interval, s.body, s.surface) for s in sites] == [(0, 0, 0), (1, 0, 0)]
     assert [s.depth for s in sites] == pytest.approx([values["ct_max_penetration"]] * 2, abs=1e-12)
     assert values["ct_max_penetration"] == pytest.approx(0.03, abs=1e-9)
-    assert continuous_check_and_sites(robot, env, tr, 0.1)[1] == []
+    assert continuous_check_and_sites(robot, env, tr, 0.1, np.inf).penetration_sites == []
+
+
+def test_residual_sites_name_the_intervals_whose_force_residual_peaks_above_a_level(
+        robot: RobotModel, standing_q: np.ndarray) -> None:
+    """Standing on four points with balancing forces, except 80 % of them at node 3: the residual ramps to
+    0.2 m g at node 3 on intervals 2 and 3 (first-order hold) and is zero on intervals 0 and 1."""
+    env = Environment("", (*make_environment("flat").surfaces, *hand_pads(robot, standing_q)))
+    contact, surface = np.ones((5, 4), bool), np.tile([0, 0, 1, 2], (5, 1))
+    tr = still(robot, standing_q, 5, "first_order_hold", balancing_forces(robot, standing_q), contact, surface)
+    tr.forces[3] *= 0.8
+    between = continuous_check_and_sites(robot, env, tr, np.inf, 0.1)
+    assert [s.interval for s in between.residual_sites] == [2, 3]
+    assert [s.peak for s in between.residual_sites] == pytest.approx([0.2, 0.2], rel=1e-6)
+    assert between.values["ct_base_force_residual_max"] == pytest.approx(0.2, rel=1e-6)
+    assert between.penetration_sites == []
+    assert continuous_check_and_sites(robot, env, tr, np.inf, 0.25).residual_sites == []
 
 
 def test_a_sphere_near_a_thin_surface(robot: RobotModel, standing_q: np.ndarray) -> None:

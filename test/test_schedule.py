@@ -56,3 +56,19 @@ def test_bad_phases_are_refused_with_what_is_allowed() -> None:
         make_phase(["left_foot"], 0.3, EE, surfaces={"right_foot": "ground"})
     with pytest.raises(PlanningError, match="out of range 0..15"):
         code_to_contacts(16, EE)
+    for bad in (0.0, -0.05, float("nan"), "0.05", True):
+        with pytest.raises(PlanningError, match="max_step must be a finite number > 0 s"):
+            phase_from_dict({"end_effectors": [], "duration": 0.2, "max_step": bad}, EE, fixed=True)
+    with pytest.raises(PlanningError, match="fixed phases only"):
+        make_phase([], 0.2, EE, max_step=0.05)
+    with pytest.raises(PlanningError, match=r"unknown phase keys \['max_stepp'\]; allowed"):
+        phase_from_dict({"end_effectors": [], "duration": 0.2, "max_stepp": 0.05}, EE, fixed=True)
+
+
+def test_a_fixed_phases_max_step_survives_the_file_round_trip() -> None:
+    from tocsd_ros.io.serialization import phase_from_dict as read, phase_to_dict as write
+    flight = phase_from_dict({"end_effectors": [], "duration": 0.2, "max_step": 0.05}, EE, fixed=True)
+    assert flight.max_step == 0.05 and flight.as_dict()["max_step"] == 0.05
+    assert read(write(flight)) == flight == read(write(flight), EE)
+    plain = phase_from_dict({"end_effectors": ["left_foot"], "duration": 0.2}, EE, fixed=True)
+    assert "max_step" not in write(plain) and read(write(plain)) == plain

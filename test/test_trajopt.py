@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from tocsd_ros.core import trajopt
-from tocsd_ros.core.continuous import PenetrationSite
+from tocsd_ros.core.continuous import BetweenNodes, PenetrationSite, ResidualSite
 from tocsd_ros.core.environment import make_environment
 from tocsd_ros.core.params import TaskGoal, TrajOptSettings, load_scenario
 from tocsd_ros.core.planner import fixed_phases
@@ -149,12 +149,39 @@ def test_intervals_follow_the_phase_durations(robot: RobotModel) -> None:
     assert trajopt.interval_budget((fixed, long, long, long, long, fixed), settings) == sum(counts)
 
 
-def test_band_is_tightened_only_for_a_residual_above_its_limit() -> None:
+def test_a_fixed_phase_with_a_max_step_gets_the_intervals_it_needs(robot: RobotModel) -> None:
+    """A 0.2 s flight with max_step 0.05 s: four intervals (two at the fixed step of 0.1 s, two more in the
+    budget), whatever the sampled phases around it; the rest shared as before (coarsest step finest)."""
+    ee = robot.ee_names
+    settings = TrajOptSettings(nodes_per_free_phase=6, fixed_phase_dt=0.1)
+    stand = phase_from_dict({"end_effectors": ["left_foot", "right_foot"], "duration": 0.5}, ee, fixed=True)
+    flight = phase_from_dict({"end_effectors": [], "duration": 0.2, "max_step": 0.05}, ee, fixed=True)
+    plain = phase_from_dict({"end_effectors": [], "duration": 0.2}, ee, fixed=True)
+    for free in (make_phase(["left_foot"], 0.2, ee), make_phase(["left_foot"], 0.7, ee)):
+        schedule = (stand, flight, free, free)
+        counts = trajopt.intervals_for(schedule, settings)
+        assert trajopt.interval_budget(schedule, settings) == sum(counts) == 5 + 4 + 12
+        assert counts[1] == 4
+        assert trajopt.interval_budget((stand, plain, free, free), settings) == 5 + 2 + 12
+        others = np.array([schedule[j].duration / counts[j] for j in (0, 2, 3)])
+        for j, c in zip((0, 2, 3), counts[0:1] + counts[2:]):
+            if c > trajopt.MIN_INTERVALS_PER_PHASE:  # no other share has a finer coarsest step
+                fewer = np.array(counts, float)
+                fewer[j] -= 1
+                assert max(schedule[i].duration / fewer[i] for i in (0, 2, 3)) >= others.max()
+
+
+def test_band_is_tightened_only_on_the_intervals_where_the_residual_peaked() -> None:
+    """Interval 2 found twice (0.125 then 0.11 m g), interval 4 once: their bands shrink by
+    BAND_SAFETY x limit / peak each time; every other interval keeps the settings' band."""
     settings = TrajOptSettings(midpoint_wrench_band=0.08, limit_base_force_mg=0.1)
-    assert trajopt.tightened_band(settings, 0.09) is settings
-    tighter = trajopt.tightened_band(settings, 0.125)
-    assert tighter.midpoint_wrench_band == pytest.approx(0.08 * trajopt.BAND_SAFETY * 0.1 / 0.125)
-    assert dataclasses.replace(tighter, midpoint_wrench_band=0.08) == settings
+    np.testing.assert_array_equal(trajopt.midpoint_bands(settings, 6, ()), np.full(6, 0.08))
+    sites = (ResidualSite(2, 0.125), ResidualSite(4, 0.2), ResidualSite(2, 0.11))
+    bands = trajopt.midpoint_bands(settings, 6, sites)
+    safety = trajopt.BAND_SAFETY
+    assert bands[2] == pytest.approx(0.08 * safety * 0.1 / 0.125 * safety * 0.1 / 0.11)
+    assert bands[4] == pytest.approx(0.08 * safety * 0.1 / 0.2)
+    np.testing.assert_array_equal(bands[[0, 1, 3, 5]], np.full(4, 0.08))
 
 
 def test_candidate_time_limit_follows_this_machines_iteration_time() -> None:
@@ -414,30 +441,40 @@ def test_penetration_sites_raise_their_own_clearance_rows_only(walk_tangent: Tra
 
 def test_a_motion_failing_between_the_nodes_is_repaired_twice_with_what_each_check_found(
         walk_tangent: TrajOptResult, robot: RobotModel, flat, monkeypatch: pytest.MonkeyPatch) -> None:
-    """A check that finds the left knee sphere 2 cm into the ground on interval 3 after every solve: the
-    search's solve is continued REPAIR_ROUNDS (2) times, each continuation bounded with every site found so
-    far, and the result still reports the limit it misses (its rows are real: the walk stays feasible at
-    the nodes with the knee's margin)."""
+    """A check that finds the left knee sphere 2 cm into the ground on interval 3, and the base force
+    residual peaking at 0.15 m g on interval 2, after every solve: the search's solve is continued
+    REPAIR_ROUNDS (2) times, each continuation bounded with every site found so far (the knee's clearance
+    margins, interval 2's midpoint force band tightened once more each time, the other intervals' bands and
+    every moment band as they were), and the result still reports the limits it misses (its rows are real: the walk stays feasible
+    at the nodes with the knee's margin)."""
     knee = robot.body_names.index("left_knee")
-    site = PenetrationSite(3, knee, 0, 0.02)
+    site, peak = PenetrationSite(3, knee, 0, 0.02), ResidualSite(2, 0.15)
     real_check, real_bounds = trajopt.continuous_check_and_sites, trajopt.constraint_bounds
-    margins_of_each_solve = []
+    margins_of_each_solve, bands_of_each_solve = [], []
 
-    def knee_always_in(robot_, environment, trajectory, min_depth):
-        values, _ = real_check(robot_, environment, trajectory, min_depth)
-        return {**values, "ct_max_penetration": site.depth}, [site]
+    def knee_in_and_residual_over(robot_, environment, trajectory, min_depth, min_force_residual):
+        between = real_check(robot_, environment, trajectory, min_depth, min_force_residual)
+        values = {**between.values, "ct_max_penetration": site.depth, "ct_base_force_residual_max": peak.peak}
+        return BetweenNodes(values, [site], [peak])
 
     def recording(*args):
+        assert args[5] == TANGENT.midpoint_wrench_band  # the moment's band stays
+        bands_of_each_solve.append(np.array(args[7]))
         margins_of_each_solve.append(args[6])
         return real_bounds(*args)
 
-    monkeypatch.setattr(trajopt, "continuous_check_and_sites", knee_always_in)
+    monkeypatch.setattr(trajopt, "continuous_check_and_sites", knee_in_and_residual_over)
     monkeypatch.setattr(trajopt, "constraint_bounds", recording)
     result = trajopt.solve_schedule(flat, TaskGoal(WALK, True), walk_tangent.trajectory.schedule, TANGENT,
                                     max_iterations=ITERATIONS)
     assert trajopt.REPAIR_ROUNDS == 2
     assert margins_of_each_solve == [(), (site,), (site, site)]
-    assert result.violations == 1 and result.violated_groups == {"continuous_time": 1}
+    shrink = trajopt.BAND_SAFETY * TANGENT.limit_base_force_mg / peak.peak
+    band = TANGENT.midpoint_wrench_band
+    for solve, bands in enumerate(bands_of_each_solve):
+        assert bands[2] == pytest.approx(band * shrink ** solve)
+        np.testing.assert_array_equal(np.delete(bands, 2), band)
+    assert result.violations == 2 and result.violated_groups == {"continuous_time": 2}
 
 
 def test_warm_start_converges_faster(walk_other: TrajOptResult, robot: RobotModel, flat) -> None:

@@ -5,11 +5,14 @@ environment: chimney
 goal:
   base_displacement: [0.0, 0.0, 1.0]
   constrain_full_posture: false
+# The jump's flight and landing get the paper's step (0.05 s) at most: at the uniform 0.067 s, the base
+# force residual's odd part between the nodes reached 0.13-0.14 m g there (core/trajopt.intervals_for).
 leading_phases:
   - {end_effectors: [left_foot, right_foot], duration: 0.5, surfaces: {left_foot: ground, right_foot: ground}}
-  - {end_effectors: [], duration: 0.2}
+  - {end_effectors: [], duration: 0.2, max_step: 0.05}
   - end_effectors: [left_foot, right_foot, left_hand, right_hand]
     duration: 0.2
+    max_step: 0.05
     surfaces: {left_foot: left_wall, right_foot: right_wall, left_hand: left_wall, right_hand: right_wall}
 trailing_phases:
   - end_effectors: [left_foot, right_foot, left_hand, right_hand]

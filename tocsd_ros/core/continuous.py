@@ -223,6 +223,29 @@ def _penetration_sites(depths: np.ndarray, interval: np.ndarray, min_depth: floa
     return [PenetrationSite(k, b, s, d) for (k, b, s), d in sorted(deepest.items())]
 
 
+@dataclass(frozen=True)
+class ResidualSite:
+    """An interval whose base force residual peaks above a limit between its nodes, and that peak (m g)."""
+    interval: int
+    peak: float
+
+
+def _residual_sites(force: np.ndarray, interval: np.ndarray, above: float) -> list[ResidualSite]:
+    """One site per interval whose force residual (per sample, m g) exceeds ``above`` somewhere."""
+    peaks = np.full(int(interval.max()) + 1, -np.inf)
+    np.maximum.at(peaks, interval, force)
+    return [ResidualSite(int(k), float(peaks[k])) for k in np.nonzero(peaks > above)[0]]
+
+
+@dataclass(frozen=True)
+class BetweenNodes:
+    """The continuous check's values and the places a repair works on: penetration sites deeper than
+    its ``min_depth``, intervals whose force residual peaks above its ``min_force_residual``."""
+    values: dict[str, float | str]
+    penetration_sites: list[PenetrationSite]
+    residual_sites: list[ResidualSite]
+
+
 def _node_defects(model: pin.Model, samples: _Samples, trajectory: Trajectory) -> tuple[float, float, float]:
     """Max gaps between each interval's integrated end and the next node: base position [m],
     full configuration (norm of the tangent difference), joint velocity [rad/s]."""
@@ -263,13 +286,14 @@ def continuous_check(robot: RobotModel, environment: Environment, trajectory: Tr
     Every sub-step time of every interval is a sample (both ends included; an interval starts at its
     node, so its end is where the plan's own controls take the robot, compared with the next node).
     """
-    return continuous_check_and_sites(robot, environment, trajectory, math.inf, step_s)[0]
+    return continuous_check_and_sites(robot, environment, trajectory, math.inf, math.inf, step_s).values
 
 
 def continuous_check_and_sites(robot: RobotModel, environment: Environment, trajectory: Trajectory,
-                               min_depth: float, step_s: float = DEFAULT_STEP_S
-                               ) -> tuple[dict[str, float | str], list[PenetrationSite]]:
-    """``continuous_check`` and, from the same integration, every site deeper than ``min_depth`` (m)."""
+                               min_depth: float, min_force_residual: float, step_s: float = DEFAULT_STEP_S
+                               ) -> BetweenNodes:
+    """``continuous_check`` and, from the same integration, every penetration site deeper than
+    ``min_depth`` (m) and every interval whose base force residual peaks above ``min_force_residual`` (m g)."""
     if step_s <= 0:
         raise ValueError(f"step_s must be > 0, got {step_s}")
     if len(trajectory.times) < 2:
@@ -279,7 +303,8 @@ def continuous_check_and_sites(robot: RobotModel, environment: Environment, traj
     node_points, node_speeds = _node_points_and_speeds(kin, trajectory)
     depths = _penetration_depths(samples, robot, environment, trajectory)
     weight = robot.mass * robot.gravity
-    force_max, force_p95 = _max_and_p95(np.linalg.norm(samples.base_wrench[:, :3], axis=1) / weight)
+    force = np.linalg.norm(samples.base_wrench[:, :3], axis=1) / weight
+    force_max, force_p95 = _max_and_p95(force)
     moment_max, moment_p95 = _max_and_p95(np.linalg.norm(samples.base_wrench[:, 3:], axis=1) / weight)
     base_defect, config_defect, velocity_defect = _node_defects(kin.model, samples, trajectory)
     limited = np.isfinite(robot.v_limit[6:]) & (robot.v_limit[6:] > 0)
@@ -296,4 +321,5 @@ def continuous_check_and_sites(robot: RobotModel, environment: Environment, traj
               "ct_worst_joint_velocity_ratio": float(velocity_ratio.max(initial=0.0)),
               "ct_max_joint_position_excess": float(np.fmax(beyond_range, 0.0).max(initial=0.0)),
               "ct_max_joint_acceleration": float(np.abs(samples.a[:, 6:]).max(initial=0.0))}
-    return values, _penetration_sites(depths, samples.interval, min_depth)
+    return BetweenNodes(values, _penetration_sites(depths, samples.interval, min_depth),
+                        _residual_sites(force, samples.interval, min_force_residual))

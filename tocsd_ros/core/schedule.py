@@ -22,16 +22,21 @@ class Phase:
     ``surfaces`` optionally pins the surface an end-effector touches (fixed phases of a scenario, e.g.
     "feet on the walls"); otherwise the TO chooses it (see ``trajopt.assign_surfaces``). ``fixed`` marks a
     scenario's framing phases, which are discretised with the fixed step instead of a node count.
+    ``max_step`` (s, fixed phases): the coarsest step its intervals may have, where a violent motion (a
+    jump's flight) needs a finer grid than the rest (``trajopt.intervals_for``); None: no bound of its own.
     """
     contacts: tuple[str, ...]
     duration: float
     surfaces: Mapping[str, str] = field(default_factory=dict)
     fixed: bool = False
+    max_step: float | None = None
 
     def as_dict(self) -> dict:
         out: dict = {"end_effectors": list(self.contacts), "duration": self.duration}
         if self.surfaces:
             out["surfaces"] = dict(self.surfaces)
+        if self.max_step is not None:
+            out["max_step"] = self.max_step
         return out
 
 
@@ -81,11 +86,21 @@ def log_from_duration(seconds: float) -> float:
 
 
 def make_phase(contacts: Sequence[str], duration: float, ee_names: Sequence[str],
-               surfaces: Mapping[str, str] | None = None, fixed: bool = False) -> Phase:
+               surfaces: Mapping[str, str] | None = None, fixed: bool = False,
+               max_step: float | None = None) -> Phase:
     """A validated phase, contacts put in robot order."""
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
         raise PlanningError(ErrorCode.INVALID_REQUEST, f"a phase duration must be a finite number > 0 s, "
                             f"got {duration!r}")
+    if max_step is not None:
+        if not fixed:
+            raise PlanningError(ErrorCode.INVALID_REQUEST, "max_step is allowed on a scenario's fixed phases "
+                                "only (a searched phase's intervals follow its sampled duration)")
+        if isinstance(max_step, bool) or not (isinstance(max_step, (int, float)) and math.isfinite(max_step)
+                                              and max_step > 0):
+            raise PlanningError(ErrorCode.INVALID_REQUEST, f"a phase's max_step must be a finite number > 0 s "
+                                f"(or left out), got {max_step!r}")
+        max_step = float(max_step)
     code = contacts_to_code(contacts, ee_names)
     ordered = code_to_contacts(code, ee_names)
     surfaces = dict(surfaces or {})
@@ -93,11 +108,18 @@ def make_phase(contacts: Sequence[str], duration: float, ee_names: Sequence[str]
     if stray:
         raise PlanningError(ErrorCode.INVALID_REQUEST,
                             f"phase pins surfaces for end-effectors not in contact: {stray}")
-    return Phase(ordered, float(duration), surfaces, fixed)
+    return Phase(ordered, float(duration), surfaces, fixed, max_step)
+
+
+PHASE_KEYS = ("end_effectors", "duration", "surfaces", "max_step")
 
 
 def phase_from_dict(spec: Mapping, ee_names: Sequence[str], fixed: bool = False) -> Phase:
-    return make_phase(spec.get("end_effectors", ()), spec.get("duration"), ee_names, spec.get("surfaces"), fixed)
+    unknown = sorted(set(spec) - set(PHASE_KEYS))
+    if unknown:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"unknown phase keys {unknown}; allowed: {list(PHASE_KEYS)}")
+    return make_phase(spec.get("end_effectors", ()), spec.get("duration"), ee_names, spec.get("surfaces"), fixed,
+                      spec.get("max_step"))
 
 
 def decode_member(codes: np.ndarray, log_durations: np.ndarray, ee_names: Sequence[str],

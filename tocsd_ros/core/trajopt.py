@@ -54,9 +54,9 @@ from .guess import kinematic_guess, spline_motion
 from .params import TaskGoal, TrajOptSettings
 from .result import SolveStats, Trajectory, TrajOptResult, process_peak_rss_mb
 from .robot import RobotModel, load_robot
-from .schedule import ContactSchedule
+from .schedule import ContactSchedule, Phase
 from .codegen import cached_derivatives, is_cached
-from .continuous import PenetrationSite, continuous_check_and_sites, exceeded_limits
+from .continuous import PenetrationSite, ResidualSite, continuous_check_and_sites, exceeded_limits
 from .transcription import (MID_FORCE_SQUARED_ROW, PARAMETERIZATIONS, BaseParameterization, Layout, ProblemShape,
                             build_nlp, formulation_key, sizes_for, solid_clearance_overestimate)
 
@@ -323,18 +323,32 @@ def release_freed_memory() -> None:
 MIN_INTERVALS_PER_PHASE = 2  # a stance of one interval carries no force (it ramps from and to zero)
 
 
+def _own_minimum(phase: Phase) -> int:
+    """Intervals a phase's own ``max_step`` needs (0 without one)."""
+    return 0 if phase.max_step is None else math.ceil(phase.duration / phase.max_step - 1e-9)
+
+
 def interval_budget(schedule: ContactSchedule, settings: TrajOptSettings) -> int:
-    """Intervals of the NLP for this schedule: fixed by the scenario, not by the sampled durations."""
-    return int(sum(max(1, round(p.duration / settings.fixed_phase_dt)) if p.fixed else settings.nodes_per_free_phase
-                   for p in schedule))
+    """Intervals of the NLP for this schedule: fixed by the scenario, not by the sampled durations (a
+    fixed phase adds what its ``max_step`` needs beyond its share at the fixed step)."""
+    return int(sum(max(1, round(p.duration / settings.fixed_phase_dt), _own_minimum(p)) if p.fixed
+                   else settings.nodes_per_free_phase for p in schedule))
 
 
 def intervals_for(schedule: ContactSchedule, settings: TrajOptSettings) -> tuple[int, ...]:
-    """Intervals per phase: the budget handed out so that the coarsest step is as fine as it can be."""
+    """Intervals per phase: each fixed phase with a ``max_step`` gets what that needs, and the rest of the
+    budget is handed out so that the coarsest step is as fine as it can be.
+
+    Why a phase may ask for more: the base force residual between two nodes has an odd part (peaks of
+    opposite sign either side of the midpoint) that the midpoint row cannot see and that grows like h^3
+    with the motion's violence. On the chimney's jump (lift-off and flight at 0.067 s steps) it reached
+    0.13-0.14 m g with the midpoint within 0.09; the same two candidates with the flight and the landing
+    at 0.05 s were feasible between the nodes at 0.094-0.097 m g (0.091-0.093 at 0.033 s), without a
+    repair, in 102-115 iterations instead of 250-301."""
     durations = np.array([p.duration for p in schedule], float)
     total = interval_budget(schedule, settings)
     floor = MIN_INTERVALS_PER_PHASE if total >= MIN_INTERVALS_PER_PHASE * len(schedule) else 1
-    counts = np.full(len(schedule), floor)
+    counts = np.maximum(floor, [_own_minimum(p) for p in schedule])
     for _ in range(total - int(counts.sum())):
         counts[int(np.argmax(durations / counts))] += 1
     return tuple(int(c) for c in counts)
@@ -636,9 +650,11 @@ def clearance_active(robot: RobotModel, environment: Environment, home: np.ndarr
 
 def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoal, layout: Layout,
                       nodes: CandidateNodes, midpoint_wrench_band: float,
-                      clearance_margins: tuple[PenetrationSite, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
+                      clearance_margins: tuple[PenetrationSite, ...] = (),
+                      midpoint_force_bands: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Which rows a candidate uses (the others get infinite bounds) and their bounds, family by family;
-    ``clearance_margins``: see ``margin_rows``."""
+    ``clearance_margins``: see ``margin_rows``; ``midpoint_force_bands``: the force's band per interval
+    (``midpoint_bands``; default ``midpoint_wrench_band``, which always bounds the moment components)."""
     rows = layout.rows
     lbg, ubg = np.full(layout.n_g, -INF), np.full(layout.n_g, INF)
     n_s = len(environment.surfaces)
@@ -650,7 +666,8 @@ def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoa
     equal(rows["base_wrench"])
     mid_force = rows["base_wrench_mid"][:, MID_FORCE_SQUARED_ROW]
     mid_moment = np.delete(rows["base_wrench_mid"], MID_FORCE_SQUARED_ROW, axis=1)
-    ubg[mid_force] = midpoint_wrench_band ** 2  # the row is |f|^2
+    force_band = midpoint_wrench_band if midpoint_force_bands is None else midpoint_force_bands
+    ubg[mid_force] = np.broadcast_to(force_band, mid_force.shape) ** 2  # the row is |f|^2
     lbg[mid_moment], ubg[mid_moment] = -midpoint_wrench_band, midpoint_wrench_band
     speed_limited = np.isfinite(robot.v_limit[6:])
     lbg[rows["velocity_between"][:, speed_limited]], ubg[rows["velocity_between"][:, speed_limited]] = -1.0, 1.0
@@ -780,13 +797,14 @@ def parameters(environment: Environment, settings: TrajOptSettings, layout: Layo
 
 def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal, schedule: ContactSchedule,
                     settings: TrajOptSettings, layout: Layout, shape: ProblemShape,
-                    warm_start: dict | None = None, clearance_margins: tuple[PenetrationSite, ...] = ()) -> dict:
+                    warm_start: dict | None = None, clearance_margins: tuple[PenetrationSite, ...] = (),
+                    residual_sites: tuple[ResidualSite, ...] = ()) -> dict:
     """Parameters, bounds and initial guess of one candidate, plus what extraction needs."""
     base_par = PARAMETERIZATIONS[shape.parameterization]
     nodes = candidate_nodes(robot, environment, goal, schedule, intervals_for(schedule, settings))
     lbx, ubx = variable_bounds(robot, goal, layout, base_par, nodes)
     lbg, ubg = constraint_bounds(robot, environment, goal, layout, nodes, settings.midpoint_wrench_band,
-                                 clearance_margins)
+                                 clearance_margins, midpoint_bands(settings, shape.n_intervals, residual_sites))
     args = {"p": parameters(environment, settings, layout, shape, nodes), "lbx": lbx, "ubx": ubx,
             "lbg": lbg, "ubg": ubg}
     if warm_start is not None and warm_start.get("retimed_from") is not None and warm_start.get("x") is not None:
@@ -943,13 +961,15 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
                    settings: TrajOptSettings, robot_name: str | None = None, max_iterations: int | None = None,
                    warm_start: dict | None = None, penalty: float = -10.0,
                    stop_when_feasible: bool = True, time_limit_s: float | None = None,
-                   clearance_margins: tuple[PenetrationSite, ...] = (), repairs: int = 0) -> TrajOptResult:
+                   clearance_margins: tuple[PenetrationSite, ...] = (),
+                   residual_sites: tuple[ResidualSite, ...] = (), repairs: int = 0) -> TrajOptResult:
     """Run the TO on one schedule with an iteration budget; fitness = penalty x violations.
 
     By default the solve stops at the first feasible iterate (the search's verdict); pass
     ``stop_when_feasible=False`` to let Ipopt converge (polishing, tests of optimality). ``time_limit_s``
     stops the solve between iterations; the iterate with the fewest violations is returned.
-    ``clearance_margins``: places kept farther from a surface (``margin_rows``). ``repairs``: how many
+    ``clearance_margins``: places kept farther from a surface (``margin_rows``); ``residual_sites``:
+    intervals whose midpoint band is tightened (``midpoint_bands``). ``repairs``: how many
     more times a solve to convergence (``stop_when_feasible=False``) whose motion fails the check between
     the nodes is continued (a search's solve gets ``REPAIR_ROUNDS`` of them)."""
     robot = load_robot(robot_name)
@@ -957,7 +977,7 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
     problem = get_problem(robot, shape, settings)
     start = time.perf_counter()
     setup = setup_candidate(robot, environment, goal, schedule, settings, problem.layout, shape, warm_start,
-                            clearance_margins)
+                            clearance_margins, residual_sites)
     args = setup["args"]
     candidate = problem.solver_for(solved_rows(args, settings.drop_unused_rows), warm="lam_g0" in args)
     setup_time = time.perf_counter() - start
@@ -1008,16 +1028,17 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
                                     x, g, setup["nodes"])
     groups = _violated_groups(layout, g_mask, x_mask)
     warm = {"x": x, "lam_x": lam_x, "lam_g": lam_g}
-    continuation, margins = settings, clearance_margins
+    continuation, margins, tightened = settings, clearance_margins, residual_sites
     if violations == 0:
-        between, sites = continuous_check_and_sites(robot, environment, trajectory,
-                                                    SITE_DEPTH_SHARE * settings.limit_penetration_m)
-        exceeded = exceeded_limits(between, settings)
+        between = continuous_check_and_sites(robot, environment, trajectory,
+                                             SITE_DEPTH_SHARE * settings.limit_penetration_m,
+                                             settings.limit_base_force_mg)
+        exceeded = exceeded_limits(between.values, settings)
         if exceeded:  # feasible at the nodes only: not a motion a controller could follow
             groups, violations = {"continuous_time": len(exceeded)}, len(exceeded)
-            continuation = tightened_band(settings, between["ct_base_force_residual_max"])
+            tightened = residual_sites + tuple(between.residual_sites)
             if "ct_max_penetration" in exceeded:
-                margins = clearance_margins + tuple(sites)
+                margins = clearance_margins + tuple(between.penetration_sites)
     result = TrajOptResult(violations=violations, fitness=penalty * violations, violated_groups=groups,
                            stats=solve_stats, trajectory=trajectory, warm_start=warm)
     left = budget - solve_stats.iterations + settings.continuation_iterations
@@ -1047,7 +1068,7 @@ def solve_schedule(environment: Environment, goal: TaskGoal, schedule: ContactSc
         del candidate  # the continuation builds its own Ipopt: this one's workspace goes first
         more = _optimise_on(environment, goal, schedule, continuation, robot_name, left, warm, penalty,
                             cap_s - solve_time, solve_stats,
-                            stop_when_feasible=near_miss, clearance_margins=margins,
+                            stop_when_feasible=near_miss, clearance_margins=margins, residual_sites=tightened,
                             repairs=REPAIR_ROUNDS - 1 if stop_when_feasible else repairs - 1)
         return more if more.violations < violations else dataclasses.replace(result, stats=more.stats)
     return result
@@ -1058,26 +1079,33 @@ REPAIR_ROUNDS = 2  # continuations of a candidate whose motion fails between the
 REPAIR_ITERATIONS_FACTOR = 2  # each gets at least this many times continuation_iterations
 
 
-def tightened_band(settings: TrajOptSettings, force_residual_mg: float) -> TrajOptSettings:
-    """Settings whose midpoint band would bring a base force residual that peaked at ``force_residual_mg``
-    between the nodes below its limit (the peak scales with the band; a margin for the quarter points the
-    midpoint does not see). A tight band from the start slows Ipopt down (measured on a diagonal handrail
-    gait with a band per component: 37 iterations at 0.08 m g, not converged in 150 at 0.05), so it is
-    tightened only where a feasible candidate needs it; the rows' bounds change, the built solver stays."""
-    if force_residual_mg <= settings.limit_base_force_mg:
-        return settings
-    band = settings.midpoint_wrench_band * BAND_SAFETY * settings.limit_base_force_mg / force_residual_mg
-    return dataclasses.replace(settings, midpoint_wrench_band=band)
+def midpoint_bands(settings: TrajOptSettings, n_intervals: int, residual_sites: tuple[ResidualSite, ...]
+                   ) -> np.ndarray:
+    """The midpoint force band of each interval: ``settings.midpoint_wrench_band``, times
+    BAND_SAFETY x limit / peak on an interval for each time the check found its force residual peaking
+    above the limit there (the peak falls with the band, if by less: a quarter-point peak is partly the
+    residual's odd part, which the midpoint does not see). Only there, and only the force (the check
+    limits the force; the moment keeps its band): a tight band everywhere slows Ipopt down (a diagonal
+    handrail gait converged in 37 iterations at 0.08 m g, not in 150 at 0.05; a chimney candidate whose
+    residual peaked at 0.132 m g on the jump's lift-off interval alone, tightened everywhere to 0.054
+    then 0.040, did not get feasible at the nodes again in 100 iterations; tightened there alone, it
+    did, at 0.106 then 0.097 m g). The rows' bounds change, the built solver stays."""
+    bands = np.full(n_intervals, settings.midpoint_wrench_band)
+    for site in residual_sites:
+        bands[site.interval] *= BAND_SAFETY * settings.limit_base_force_mg / site.peak
+    return bands
 
 
 def _optimise_on(environment: Environment, goal: TaskGoal, schedule: ContactSchedule, settings: TrajOptSettings,
                  robot_name: str, budget: int, warm_start: dict, penalty: float, time_limit_s: float,
                  before: SolveStats, stop_when_feasible: bool,
-                 clearance_margins: tuple[PenetrationSite, ...], repairs: int) -> TrajOptResult:
+                 clearance_margins: tuple[PenetrationSite, ...], residual_sites: tuple[ResidualSite, ...],
+                 repairs: int) -> TrajOptResult:
     """Continue a candidate from its iterate; stats cover both solves."""
     result = solve_schedule(environment, goal, schedule, settings, robot_name, budget, warm_start, penalty,
                             stop_when_feasible=stop_when_feasible,
                             time_limit_s=max(time_limit_s, 1.0), clearance_margins=clearance_margins,
+                            residual_sites=residual_sites,
                             repairs=repairs)
     stats = dataclasses.replace(result.stats, iterations=before.iterations + result.stats.iterations,
                                 build_time_s=before.build_time_s, setup_time_s=before.setup_time_s,

@@ -64,9 +64,13 @@ def _dataclass_from_dict(cls: type, values: Mapping[str, Any] | None) -> Any:
 # phases, surfaces, environments
 # ---------------------------------------------------------------------------------------------
 def phase_to_dict(phase: Phase) -> dict:
-    """The file shape of a phase: end-effectors, duration, pinned surfaces, fixed flag."""
-    return {"end_effectors": list(phase.contacts), "duration": float(phase.duration),
-            "surfaces": dict(phase.surfaces), "fixed": bool(phase.fixed)}
+    """The file shape of a phase: end-effectors, duration, pinned surfaces, fixed flag, and the
+    coarsest step of a fixed phase that has one."""
+    out = {"end_effectors": list(phase.contacts), "duration": float(phase.duration),
+           "surfaces": dict(phase.surfaces), "fixed": bool(phase.fixed)}
+    if phase.max_step is not None:
+        out["max_step"] = phase.max_step
+    return out
 
 
 def phase_from_dict(spec: Mapping[str, Any], ee_names: Iterable[str] | None = None) -> Phase:
@@ -74,10 +78,13 @@ def phase_from_dict(spec: Mapping[str, Any], ee_names: Iterable[str] | None = No
     ``end_effectors``). With ``ee_names`` the phase is validated and put in robot order."""
     contacts = spec.get("end_effectors", spec.get("contacts", ()))
     fixed = bool(spec.get("fixed", False))
+    max_step = spec.get("max_step")
     if ee_names is not None:
         return _core_phase_from_dict({"end_effectors": list(contacts), "duration": spec.get("duration"),
-                                      "surfaces": spec.get("surfaces") or {}}, list(ee_names), fixed=fixed)
-    return Phase(tuple(contacts), float(spec["duration"]), dict(spec.get("surfaces") or {}), fixed)
+                                      "surfaces": spec.get("surfaces") or {}, "max_step": max_step},
+                                     list(ee_names), fixed=fixed)
+    return Phase(tuple(contacts), float(spec["duration"]), dict(spec.get("surfaces") or {}), fixed,
+                 None if max_step is None else float(max_step))
 
 
 def schedule_to_dicts(schedule: Iterable[Phase]) -> list[dict]:
