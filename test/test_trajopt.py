@@ -444,9 +444,9 @@ def test_a_motion_failing_between_the_nodes_is_repaired_twice_with_what_each_che
     """A check that finds the left knee sphere 2 cm into the ground on interval 3, and the base force
     residual peaking at 0.15 m g on interval 2, after every solve: the search's solve is continued
     REPAIR_ROUNDS (2) times, each continuation bounded with every site found so far (the knee's clearance
-    margins, interval 2's midpoint force band tightened once more each time, the other intervals' bands and
-    every moment band as they were), and the result still reports the limits it misses (its rows are real: the walk stays feasible
-    at the nodes with the knee's margin)."""
+    margins, interval 2's midpoint force band tightened once more each time, the other intervals' bands
+    and every moment band as they were), and the result still reports the limits it misses (its rows are
+    real: the walk stays feasible at the nodes with the knee's margin)."""
     knee = robot.body_names.index("left_knee")
     site, peak = PenetrationSite(3, knee, 0, 0.02), ResidualSite(2, 0.15)
     real_check, real_bounds = trajopt.continuous_check_and_sites, trajopt.constraint_bounds

@@ -1088,8 +1088,9 @@ def midpoint_bands(settings: TrajOptSettings, n_intervals: int, residual_sites: 
     limits the force; the moment keeps its band): a tight band everywhere slows Ipopt down (a diagonal
     handrail gait converged in 37 iterations at 0.08 m g, not in 150 at 0.05; a chimney candidate whose
     residual peaked at 0.132 m g on the jump's lift-off interval alone, tightened everywhere to 0.054
-    then 0.040, did not get feasible at the nodes again in 100 iterations; tightened there alone, it
-    did, at 0.106 then 0.097 m g). The rows' bounds change, the built solver stays."""
+    then 0.040, did not get feasible at the nodes again in 100 iterations; tightened there alone (its
+    moment band too, then), it did, at 0.106 then 0.097 m g). The rows' bounds change, the built solver
+    stays."""
     bands = np.full(n_intervals, settings.midpoint_wrench_band)
     for site in residual_sites:
         bands[site.interval] *= BAND_SAFETY * settings.limit_base_force_mg / site.peak

@@ -66,11 +66,8 @@ def _dataclass_from_dict(cls: type, values: Mapping[str, Any] | None) -> Any:
 def phase_to_dict(phase: Phase) -> dict:
     """The file shape of a phase: end-effectors, duration, pinned surfaces, fixed flag, and the
     coarsest step of a fixed phase that has one."""
-    out = {"end_effectors": list(phase.contacts), "duration": float(phase.duration),
-           "surfaces": dict(phase.surfaces), "fixed": bool(phase.fixed)}
-    if phase.max_step is not None:
-        out["max_step"] = phase.max_step
-    return out
+    return {**phase.as_dict(), "duration": float(phase.duration), "surfaces": dict(phase.surfaces),
+            "fixed": bool(phase.fixed)}
 
 
 def phase_from_dict(spec: Mapping[str, Any], ee_names: Iterable[str] | None = None) -> Phase:
