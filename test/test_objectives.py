@@ -10,6 +10,7 @@ import pytest
 from tocsd_ros.core import planner as planner_module
 from tocsd_ros.core.errors import ErrorCode, PlanningError
 from tocsd_ros.core.objectives import Objective, integrated_squared_torque
+from tocsd_ros.core.params import load_scenario
 from tocsd_ros.core.planner import Planner, Progress, request_for_scenario
 from tocsd_ros.core.result import SolveStats, Trajectory, TrajOptResult
 from tocsd_ros.core.robot import load_robot
@@ -390,6 +391,13 @@ def test_custom_requests_derive_free_phases_and_duration_from_the_task() -> None
     assert convert(surfaces, goal=(2.0, 0, 0), free_phases=6).scenario.search.free_phases == 6  # given: kept
     handrails = convert(preset="handrails", goal=(2.0, 0, 0)).scenario.search
     assert (handrails.free_phases, handrails.initial_log_duration) == (10, -0.625)  # presets keep theirs
+    # the chimney preset leaves its size open: a swing of each limb climbs 0.35 leg lengths there
+    for dz, phases in ((1.0, 8), (1.5, 12), (3.0, 20)):
+        chimney = convert(preset="chimney", goal=(0, 0, dz)).scenario.search
+        assert (chimney.free_phases, chimney.initial_log_duration) == (phases, -1.1), dz
+    with pytest.raises(PlanningError) as info:
+        load_scenario("chimney", {"search": {"rise_per_swing": 0.0}})
+    assert info.value.message == "rise_per_swing = 0.0; allowed (0, 2] leg lengths"
 
 
 def test_thin_surface_over_a_starting_body_is_refused_before_any_search() -> None:

@@ -21,7 +21,12 @@ search:
   population_size: 8
   elites: 4
   max_iterations: 5
-  free_phases: 8
+  # Sized from the climb (core/sizing.py): 2 (n + 1) phases for n = ceil(dz / (0.35 leg lengths)) swings of
+  # each limb; 8 for 1 m (the authors' value: each limb of the ten feasible 1 m plans moved 2-3 times),
+  # 20 for 3 m. With the authors' 8 for 3 m every candidate of three seeds stopped at the progress check
+  # with 1 560-1 780 violated rows (goal, base wrench and stick rows everywhere).
+  free_phases: null
+  rise_per_swing: 0.35
   initial_log_duration: -1.1   # 0.3 s
   log_duration_bounds: [-1.6, -0.69]   # 0.2 .. 0.5 s
   initial_sigma: 1.0

@@ -39,6 +39,9 @@ class SearchSettings:
     elites: int = 4
     max_iterations: int = 5
     free_phases: int | None = 10  # None: derived from the task (core/sizing.py)
+    # Height a limb's swing gains, in leg lengths, when free_phases is derived from a height change
+    # (core/sizing.py): stepping up on the feet (stairs) 0.15; climbing with every limb (chimney) more.
+    rise_per_swing: float = 0.15
     initial_log_duration: float | None = -0.625  # None: derived from the robot (core/sizing.py)
     log_duration_bounds: tuple[float, float] = (-1.6, -0.35)
     initial_sigma: float = 1.0
@@ -207,6 +210,8 @@ def validate_search(s: SearchSettings) -> None:
         raise bad(f"max_iterations = {s.max_iterations}; allowed 1..1000")
     if s.free_phases is not None and not 0 <= s.free_phases <= MAX_FREE_PHASES:
         raise bad(f"free_phases = {s.free_phases}; allowed 0..{MAX_FREE_PHASES} (or null: derived from the task)")
+    if not 0 < _finite(s.rise_per_swing, "rise_per_swing") <= 2:
+        raise bad(f"rise_per_swing = {s.rise_per_swing}; allowed (0, 2] leg lengths")
     lo, hi = (_finite(b, "log_duration_bounds") for b in s.log_duration_bounds)
     if not lo < hi:
         raise bad(f"log_duration_bounds = {list(s.log_duration_bounds)}; the lower bound must be below the upper")

@@ -1,16 +1,18 @@
 """Search size from the task, for scenarios that leave it open (``free_phases`` / ``initial_log_duration``
-null, as ``config/scenarios/custom.yaml`` does): how many free phases and how long each.
+null, as ``config/scenarios/custom.yaml`` and ``chimney.yaml`` do): how many free phases and how long each.
 
 With ``l`` the robot's leg length (height of the base above its lowest end-effector in the reference
-posture; Talos 1.02 m) and ``g`` gravity:
+posture; Talos 1.02 m), ``g`` gravity and ``r`` the scenario's ``rise_per_swing``:
 
-- each foot must swing ``n = max(1, ceil(horizontal distance / (STRIDE_PER_LEG l)),
-  ceil(|height change| / (RISE_PER_LEG l)))`` times (Talos: 0.61 m of foot travel and 0.15 m of rise
-  per swing);
-- the feet swing in two alternating groups (left/right, or the diagonal pairs of a trot), so a stride
-  takes two phases; one spare stride lets a random sequence spend phases on support changes:
-  ``free_phases = 2 (n + 1)``, at most ``MAX_FREE_PHASES``. For Talos this gives 4 for 0.3 m (the flat
-  preset's value), 10 for 2 m (the handrail preset's) and 12 for 3 m;
+- each limb must swing ``n = max(1, ceil(horizontal distance / (STRIDE_PER_LEG l)),
+  ceil(|height change| / (r l)))`` times (Talos: 0.61 m of foot travel per swing; 0.15 m of rise at
+  the default r = 0.15, stepping up on the feet);
+- the limbs swing in two alternating groups (left/right, the diagonal pairs of a trot, or of a
+  chimney climb), so a stride takes two phases; one spare stride lets a random sequence spend phases
+  on support changes: ``free_phases = 2 (n + 1)``, at most ``MAX_FREE_PHASES``. For Talos this gives 4
+  for 0.3 m (the flat preset's value), 10 for 2 m (the handrail preset's) and 12 for 3 m; in the
+  chimney (r = 0.35: its ten feasible 1 m plans moved each limb 2-3 times) 8 for a 1 m climb, the
+  authors' value, and 20 for 3 m, where their 8 would ask 0.75-1.5 m of every limb's move;
 - a phase lasts a quarter period of the leg as a pendulum, ``(pi / 2) sqrt(l / g)`` (Talos 0.51 s, the
   handrail preset's 0.5 s), clamped into the scenario's duration bounds.
 """
@@ -23,7 +25,6 @@ from .params import MAX_FREE_PHASES, Scenario, TaskGoal
 from .robot import RobotModel
 
 STRIDE_PER_LEG = 0.6  # foot travel per swing / leg length
-RISE_PER_LEG = 0.15  # height gained per swing / leg length
 
 
 def leg_length(robot: RobotModel) -> float:
@@ -33,14 +34,14 @@ def leg_length(robot: RobotModel) -> float:
     return float(q[2] - lowest)
 
 
-def swings_per_foot(goal: TaskGoal, leg: float) -> int:
+def swings_per_limb(goal: TaskGoal, leg: float, rise_per_swing: float) -> int:
     dx, dy, dz = goal.base_displacement
     horizontal = math.hypot(dx, dy)
-    return max(1, math.ceil(horizontal / (STRIDE_PER_LEG * leg)), math.ceil(abs(dz) / (RISE_PER_LEG * leg)))
+    return max(1, math.ceil(horizontal / (STRIDE_PER_LEG * leg)), math.ceil(abs(dz) / (rise_per_swing * leg)))
 
 
-def derived_free_phases(goal: TaskGoal, robot: RobotModel) -> int:
-    return min(MAX_FREE_PHASES, 2 * (swings_per_foot(goal, leg_length(robot)) + 1))
+def derived_free_phases(goal: TaskGoal, robot: RobotModel, rise_per_swing: float) -> int:
+    return min(MAX_FREE_PHASES, 2 * (swings_per_limb(goal, leg_length(robot), rise_per_swing) + 1))
 
 
 def derived_log_duration(robot: RobotModel, bounds: tuple[float, float]) -> float:
@@ -53,7 +54,7 @@ def sized_for_task(scenario: Scenario, goal: TaskGoal, robot: RobotModel) -> Sce
     s = scenario.search
     updates = {}
     if s.free_phases is None:
-        updates["free_phases"] = derived_free_phases(goal, robot)
+        updates["free_phases"] = derived_free_phases(goal, robot, s.rise_per_swing)
     if s.initial_log_duration is None:
         updates["initial_log_duration"] = derived_log_duration(robot, s.log_duration_bounds)
     if not updates:
