@@ -24,7 +24,8 @@ search:
   # Sized from the climb (core/sizing.py): 2 (n + 1) phases for n = ceil(dz / (0.35 leg lengths)) swings of
   # each limb; 8 for 1 m (the authors' value: each limb of the ten feasible 1 m plans moved 2-3 times),
   # 20 for 3 m. With the authors' 8 for 3 m every candidate of three seeds stopped at the progress check
-  # with 1 560-1 780 violated rows (goal, base wrench and stick rows everywhere).
+  # with 1 560-1 780 violated rows (goal, base wrench and stick rows everywhere); with 20, seed 1's 40 did
+  # too (3 046 rows and more): there the random search over 20 phases bounds it, not the reach.
   free_phases: null
   rise_per_swing: 0.35
   initial_log_duration: -1.1   # 0.3 s
