@@ -21,11 +21,13 @@ search:
   population_size: 8
   elites: 4
   max_iterations: 5
-  # Sized from the climb (core/sizing.py): 2 (n + 1) phases for n = ceil(dz / (0.35 leg lengths)) swings of
-  # each limb; 8 for 1 m (the authors' value: each limb of the ten feasible 1 m plans moved 2-3 times),
-  # 20 for 3 m. With the authors' 8 for 3 m every candidate of three seeds stopped at the progress check
-  # with 1 560-1 780 violated rows (goal, base wrench and stick rows everywhere); with 20, seed 1's 40 did
-  # too (3 046 rows and more): there the random search over 20 phases bounds it, not the reach.
+  # A climb longer than 1 m is planned in equal segments of at most 1 m, each from the last one's end
+  # (core/composition.py): one search ordering more phases did not find a 3 m climb (8 free phases: 0 of 3
+  # seeds, 1 560-1 780 violated rows left; 20: seed 1's 40 candidates 3 046 rows or more short), while
+  # 1 m with 8 was feasible for 10 of 10.
+  segment_length: 1.0
+  # Sized from one segment (core/sizing.py): 2 (n + 1) phases for n = ceil(dz / (0.35 leg lengths)) swings
+  # of each limb; 8 for 1 m (the authors' value: each limb of the ten feasible 1 m plans moved 2-3 times).
   free_phases: null
   rise_per_swing: 0.35
   initial_log_duration: -1.1   # 0.3 s

@@ -23,14 +23,29 @@ WEIGHT_BEARING_PHASES = ("contacts", "all", "off")  # SearchSettings.weight_bear
 MAX_POPULATION = 512
 MAX_FREE_PHASES = 40
 MAX_SOLVER_ITERATIONS = 10_000
+MAX_GOAL_DISTANCE = 20.0  # m: the longest base displacement a goal may ask for
+
+
+@dataclass(frozen=True)
+class StartState:
+    """A start other than the reference posture: the last node of a plan the new one continues (a composed
+    plan's seam, ``core/composition.py``). ``q`` (nq, Pinocchio order, base quaternion xyzw) at rest, with
+    that node's acceleration ``a`` (nv) and contact-point forces ``forces`` (P x 3 flattened, N, world
+    frame): the new plan's first node takes all of them, so the controls stay continuous across the seam."""
+    q: tuple[float, ...]
+    a: tuple[float, ...]
+    forces: tuple[float, ...]
 
 
 @dataclass(frozen=True)
 class TaskGoal:
-    """Base displacement in the world frame from the start pose; full posture = final joints/orientation
-    equal to the initial ones (else only the base position is prescribed). Zero final velocity always."""
+    """Base displacement in the world frame from the start pose; full posture = final joints equal to the
+    reference posture's and final orientation equal to the initial one (else only the base position is
+    prescribed). Zero final velocity always. ``start`` None: the reference posture placed on the first
+    phase's surfaces."""
     base_displacement: tuple[float, float, float] = (0.0, 0.0, 0.0)
     constrain_full_posture: bool = False
+    start: StartState | None = None
 
 
 @dataclass(frozen=True)
@@ -42,6 +57,10 @@ class SearchSettings:
     # Height a limb's swing gains, in leg lengths, when free_phases is derived from a height change
     # (core/sizing.py): stepping up on the feet (stairs) 0.15; climbing with every limb (chimney) more.
     rise_per_swing: float = 0.15
+    # Longest base displacement (m) one search plans: a longer task is planned as equal segments, each from
+    # the last one's end state (core/composition.py), and its free phases are sized for one segment;
+    # 0 = always one search.
+    segment_length: float = 0.0
     initial_log_duration: float | None = -0.625  # None: derived from the robot (core/sizing.py)
     log_duration_bounds: tuple[float, float] = (-1.6, -0.35)
     initial_sigma: float = 1.0
@@ -212,6 +231,8 @@ def validate_search(s: SearchSettings) -> None:
         raise bad(f"free_phases = {s.free_phases}; allowed 0..{MAX_FREE_PHASES} (or null: derived from the task)")
     if not 0 < _finite(s.rise_per_swing, "rise_per_swing") <= 2:
         raise bad(f"rise_per_swing = {s.rise_per_swing}; allowed (0, 2] leg lengths")
+    if not 0 <= _finite(s.segment_length, "segment_length") <= MAX_GOAL_DISTANCE:
+        raise bad(f"segment_length = {s.segment_length}; allowed [0, {MAX_GOAL_DISTANCE}] m (0 = one segment)")
     lo, hi = (_finite(b, "log_duration_bounds") for b in s.log_duration_bounds)
     if not lo < hi:
         raise bad(f"log_duration_bounds = {list(s.log_duration_bounds)}; the lower bound must be below the upper")
@@ -293,7 +314,10 @@ def validate_trajopt(t: TrajOptSettings) -> None:
         raise PlanningError(ErrorCode.INVALID_REQUEST, "fixed_phase_dt must be > 0")
 
 
-def validate_goal(goal: TaskGoal, max_distance: float = 20.0) -> None:
+def validate_goal(goal: TaskGoal, max_distance: float = MAX_GOAL_DISTANCE) -> None:
+    if goal.start is not None and not isinstance(goal.start, StartState):
+        raise PlanningError(ErrorCode.INVALID_REQUEST, "goal start is not settable here: a plan starts in the "
+                            "reference posture placed on its first phase's surfaces")
     disp = np.array([_finite(x, "goal base_displacement") for x in goal.base_displacement])
     if np.linalg.norm(disp) > max_distance:
         raise PlanningError(ErrorCode.INVALID_REQUEST, f"goal base_displacement {disp.tolist()} is "

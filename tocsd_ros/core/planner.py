@@ -13,10 +13,12 @@ from its own iterate as the next population's member instead of a smaller retimi
 population: alone, once the search is over). A search that ends without a feasible plan optimises its
 best candidate on when that one is a near miss (the final continuation). The kept plan is then
 re-solved, warm-started from its own solution with a larger budget (kept only if it ranks at least as
-well), and re-checked with Pinocchio.
+well), and re-checked with Pinocchio. A task longer than the scenario's ``segment_length`` is planned so
+in segments, each from the last one's end, and joined (``core/composition.py``).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -27,6 +29,7 @@ from typing import Callable
 import numpy as np
 
 from .cem import CemMD, CemParameters, Population
+from .composition import joined, segment_count, segment_goal, segment_scenario, start_after
 from .environment import Environment, Surface, make_environment
 from .errors import ErrorCode, PlanningError
 from .objectives import Objective
@@ -38,7 +41,7 @@ from .schedule import (ContactSchedule, Phase, contact_codes, decode_member, enc
 from .sizing import sized_for_task
 from .stances import weight_bearing_codes_of_member
 from .trajopt import (assign_surfaces, clearance_active, ensure_compiled, initial_configuration,
-                      interrupt_running_solves, solve_schedule)
+                      interrupt_running_solves, solve_schedule, start_configuration)
 from .verify import physics_check
 from .workers import CandidateExecutor, EvalFailure, add_interrupt_hook, make_executor
 
@@ -120,6 +123,7 @@ class CandidateRecord:
     # retimed member that ended a near miss, optimised on from its own iterate
     origin: str = "sampled"
     peak_rss_mb: float | None = None  # the solving worker's resident-memory high-water mark after it
+    segment: int = 1  # 1-based segment of a plan in segments (core/composition.py)
 
 
 # What a run is doing when it reports: building this robot's derivatives (once a machine; minutes of gcc
@@ -146,6 +150,8 @@ class Progress:
     # min_effort: its integrated squared torque): for min_time / min_effort only once one is feasible.
     best_objective: float | None = None
     stage: str = STAGE_SEARCHING  # or STAGE_COMPILING, STAGE_CONTINUING
+    segment: int = 1  # the segment being planned (1-based) of ``segments`` (core/composition.py)
+    segments: int = 1
 
 
 @dataclass
@@ -174,14 +180,26 @@ class PlanResult:
     # s of planning_time spent compiling derivatives this machine had not compiled yet (once per machine
     # and formulation): not counted against the search's time limit
     compile_time_s: float = 0.0
+    # a plan in segments: each one's own summary (``segment_summary``); empty for a plan of one search
+    segments: list[dict] = field(default_factory=list)
 
     @property
     def worker_peak_rss_mb(self) -> float | None:
         """The largest resident-memory high-water mark a solving worker reported (None: none solved)."""
         peaks = [c.peak_rss_mb for c in self.candidates if c.peak_rss_mb is not None]
-        peaks += [extra["peak_rss_mb"] for extra in (self.polish, self.final_continuation)
-                  if extra and extra.get("peak_rss_mb") is not None]
+        extras = [self.polish, self.final_continuation]
+        extras += [s[k] for s in self.segments for k in ("polish", "final_continuation")]
+        peaks += [extra["peak_rss_mb"] for extra in extras if extra and extra.get("peak_rss_mb") is not None]
         return max(peaks, default=None)
+
+    def segment_summary(self, index: int) -> dict:
+        """What one segment's search did, for the summary of the plan it is part of."""
+        return {"segment": index, "seed": self.seed, "code": self.code.name, "message": self.message,
+                "feasible": self.feasible, "violations": self.violations, "wall_time_s": self.planning_time,
+                "cem_iterations": self.cem_iterations, "evaluations": self.evaluations,
+                "duration_s": self.trajectory.duration if self.trajectory else None,
+                "phases": len(self.schedule), "polish": self.polish,
+                "final_continuation": self.final_continuation, "compile_time_s": self.compile_time_s}
 
     def summary(self) -> dict:
         return {"plan_id": self.plan_id, "code": self.code.name, "message": self.message,
@@ -194,7 +212,7 @@ class PlanResult:
                 "physics_check": self.physics.as_dict() if self.physics else None, "polish": self.polish,
                 "final_continuation": self.final_continuation,
                 "worker_peak_rss_mb": self.worker_peak_rss_mb, "compile_time_s": self.compile_time_s,
-                "candidates": [c.__dict__ for c in self.candidates]}
+                "segments": self.segments, "candidates": [c.__dict__ for c in self.candidates]}
 
 
 ProgressCallback = Callable[[Progress], None]
@@ -216,14 +234,17 @@ def usable_codes(codes: tuple[int, ...], ee_names: list[str], environment: Envir
             if all(reachable[i] for i in range(len(ee_names)) if c >> i & 1)]
 
 
-def check_start_clearance(robot: RobotModel, environment: Environment, first_phase: Phase | None) -> None:
+def check_start_clearance(robot: RobotModel, environment: Environment, first_phase: Phase | None,
+                          start_q: np.ndarray | None = None) -> None:
     """A thin surface (thickness 0) is a half-space: nothing may go below it where its patch covers (with
     the TO's guard margin). A body that starts below one (in the TO's initial configuration) violates that
     from the first node on: the task is infeasible before any search, so say so instead. ``first_phase``:
-    the scenario's first fixed phase (None: none, the reference posture as it is)."""
+    the scenario's first fixed phase (None: none, the reference posture as it is); ``start_q``: the goal's
+    own start (None: the reference posture placed on the first phase's surfaces)."""
     start = (first_phase or Phase((), 1.0),)
-    assignment, _ = assign_surfaces(robot, environment, start, np.zeros(3))
-    bodies = robot.body_positions(initial_configuration(robot, environment, assignment))
+    assignment, _ = assign_surfaces(robot, environment, start, np.zeros(3), start_q)
+    q0 = initial_configuration(robot, environment, assignment) if start_q is None else start_q
+    bodies = robot.body_positions(q0)
     touching = assignment[0][:, None] == np.arange(len(environment.surfaces))
     guarded = clearance_active(robot, environment, bodies, touching)  # the TO's own rule
     for k, srf in enumerate(environment.surfaces):
@@ -280,7 +301,39 @@ class Planner:
 
     def plan(self, request: PlanRequest, on_progress: ProgressCallback | None = None,
              should_cancel: Callable[[], bool] | None = None) -> PlanResult:
-        return _PlanRun(self, request, on_progress, should_cancel).run()
+        segments = segment_count(request.goal, request.scenario.search)
+        if segments == 1:
+            return _PlanRun(self, request, on_progress, should_cancel).run()
+        return self._plan_in_segments(request, segments, on_progress, should_cancel)
+
+    def _plan_in_segments(self, request: PlanRequest, segments: int, on_progress: ProgressCallback | None,
+                          should_cancel: Callable[[], bool] | None) -> PlanResult:
+        """Plan the task as ``segments`` searches, each from the last one's end (``core/composition.py``);
+        stop at the first that ends without a feasible plan. Progress reports count from the request."""
+        started = time.monotonic()
+        search = request.scenario.search
+        seed = search.seed if search.seed is not None else int.from_bytes(os.urandom(4), "little")
+        parts: list[PlanResult] = []
+        for index in range(segments):
+            elapsed = time.monotonic() - started
+            evaluated = sum(p.evaluations for p in parts)
+            left = 0.0 if search.time_limit <= 0 else search.time_limit - elapsed + sum(p.compile_time_s for p in parts)
+            if search.time_limit > 0 and left <= 0:
+                break
+            start = start_after(parts[-1].trajectory) if parts else None
+            part_request = PlanRequest(segment_scenario(request.scenario, index, seed, left), request.environment,
+                                       segment_goal(request.goal, segments, start), request.plan_id)
+
+            def report(progress: Progress, index: int = index, elapsed: float = elapsed, evaluated: int = evaluated
+                       ) -> None:
+                on_progress(dataclasses.replace(progress, segment=index + 1, segments=segments,
+                                                elapsed=progress.elapsed + elapsed,
+                                                evaluated=progress.evaluated + evaluated))
+
+            parts.append(_PlanRun(self, part_request, report if on_progress else None, should_cancel).run())
+            if not parts[-1].feasible or parts[-1].code is not ErrorCode.SUCCESS:
+                break
+        return _joined_result(request, parts, segments, seed, time.monotonic() - started)
 
 
 class _PlanRun:
@@ -454,7 +507,8 @@ class _PlanRun:
         if not codes:
             raise PlanningError(ErrorCode.INVALID_REQUEST, f"none of the allowed contact codes {list(s.allowed_codes)} "
                                 "can be realised: some end-effector in each has no surface it may touch")
-        check_start_clearance(self.robot, self.request.environment, self.leading[0] if self.leading else None)
+        check_start_clearance(self.robot, self.request.environment, self.leading[0] if self.leading else None,
+                              start_configuration(self.request.goal))
         started = time.monotonic()
         if ensure_compiled(self.robot, self.request.environment, self.scenario.trajopt,
                            on_compile=lambda: self._report(stage=STAGE_COMPILING)):
@@ -540,7 +594,8 @@ class _PlanRun:
                                               self.leading, self.trailing,
                                               np.asarray(self.request.goal.base_displacement, float),
                                               cem.sample_category,
-                                              keep_flight=self.search.weight_bearing_phases == "contacts")
+                                              keep_flight=self.search.weight_bearing_phases == "contacts",
+                                              start_q=start_configuration(self.request.goal))
 
     def _retimed_member(self, s: SearchSettings) -> tuple[np.ndarray, np.ndarray] | None:
         """The kept feasible plan's member with its free phases shortened by the current factor (within the
@@ -638,3 +693,39 @@ class _PlanRun:
             final_continuation=final_continuation,
             objective=self.objective.name, objective_value=self.best_objective(),
             objective_history=self.objective_history, compile_time_s=self.compile_time_s)
+
+
+def _joined_result(request: PlanRequest, parts: list[PlanResult], segments: int, seed: int,
+                   planning_time: float) -> PlanResult:
+    """One result of a plan in segments: their trajectories joined and checked as one; its code and message
+    those of the last segment planned (the one that failed, if one did)."""
+    last = parts[-1] if parts else None
+    complete = len(parts) == segments and all(p.feasible for p in parts)
+    robot = load_robot(request.scenario.robot)
+    trajectories = [p.trajectory for p in parts if p.trajectory is not None]
+    trajectory = joined(trajectories) if trajectories else None
+    if complete:
+        code, message = ErrorCode.SUCCESS, f"feasible plan found in {segments} segments"
+    elif last is None:
+        code, message = ErrorCode.TIMEOUT, f"time limit of {request.scenario.search.time_limit} s reached"
+    elif last.feasible:  # stopped between segments (time limit) or cancelled with a feasible last segment
+        code = last.code if last.code is not ErrorCode.SUCCESS else ErrorCode.TIMEOUT
+        message = f"{len(parts)} of {segments} segments planned; returning them"
+    else:
+        code, message = last.code, f"segment {len(parts)} of {segments}: {last.message}"
+    violations = sum(p.violations for p in parts) if trajectories and all(p.violations >= 0 for p in parts) else -1
+    objective = make_objective(request.scenario.search)
+    value = objective.value(violations, trajectory) if trajectory is not None and (
+        complete or objective.stops_at_first_feasible) else None
+    return PlanResult(
+        plan_id=request.plan_id, code=code, message=message, feasible=complete, violations=violations,
+        trajectory=trajectory, schedule=schedule_to_dicts(trajectory.schedule) if trajectory else [],
+        planning_time=planning_time, cem_iterations=sum(p.cem_iterations for p in parts),
+        evaluations=sum(p.evaluations for p in parts),
+        best_violations_per_iteration=[v for p in parts for v in p.best_violations_per_iteration],
+        candidates=[dataclasses.replace(c, segment=i + 1) for i, p in enumerate(parts) for c in p.candidates],
+        physics=physics_check(robot, request.environment, trajectory) if trajectory is not None else None,
+        seed=seed, scenario=request.scenario.name, objective=objective.name, objective_value=value,
+        objective_history=[(planning_time, sum(p.evaluations for p in parts), value)] if complete and value is not None else [],
+        compile_time_s=sum(p.compile_time_s for p in parts),
+        segments=[p.segment_summary(i + 1) for i, p in enumerate(parts)])

@@ -285,10 +285,10 @@ class RobotModel:
         return np.array([m.translation for m in self.frame_placements(self.reference_q)])
 
     @functools.cached_property
-    def _limbs(self) -> tuple[np.ndarray, np.ndarray]:
-        """Per end-effector: its limb root's position in the reference posture (the first joint of its chain
-        that no other end-effector's chain shares: a hip, a shoulder; the torso is shared), and the
-        limb's length, summed joint to joint from the root to the frame (no posture reaches farther)."""
+    def _limbs(self) -> tuple[list[int], np.ndarray]:
+        """Per end-effector: its limb root joint (the first joint of its chain that no other end-effector's
+        chain shares: a hip, a shoulder; the torso is shared), and the limb's length, summed joint to joint
+        from the root to the frame in the reference posture (no posture reaches farther)."""
         data = self.model.createData()
         pin.framesForwardKinematics(self.model, data, self.reference_q)
         chains = [list(self.model.supports[self.model.frames[self.model.getFrameId(e.frame)].parentJoint])
@@ -299,14 +299,20 @@ class RobotModel:
             start = next((n for n, j in enumerate(chain) if n >= 2 and j not in shared), len(chain) - 1)
             points = [data.oMi[j].translation for j in chain[start:]]
             points.append(data.oMf[self.model.getFrameId(ee.frame)].translation)
-            roots.append(points[0].copy())
+            roots.append(chain[start])
             lengths.append(sum(float(np.linalg.norm(b - a)) for a, b in zip(points, points[1:])))
-        return np.array(roots), np.array(lengths)
+        return roots, np.array(lengths)
 
-    @property
+    def limb_roots(self, q: np.ndarray) -> np.ndarray:
+        """World positions (n_end_effectors, 3) of the limb roots (``_limbs``) at configuration ``q``."""
+        data = self.model.createData()
+        pin.forwardKinematics(self.model, data, q)
+        return np.array([data.oMi[j].translation.copy() for j in self._limbs[0]])
+
+    @functools.cached_property
     def reference_limb_roots(self) -> np.ndarray:
-        """World positions (n_end_effectors, 3) of the limb roots in the reference posture (``_limbs``)."""
-        return self._limbs[0]
+        """The limb roots in the reference posture."""
+        return self.limb_roots(self.reference_q)
 
     @property
     def limb_lengths(self) -> np.ndarray:

@@ -13,6 +13,8 @@ posture; Talos 1.02 m), ``g`` gravity and ``r`` the scenario's ``rise_per_swing`
   for 0.3 m (the flat preset's value), 10 for 2 m (the handrail preset's) and 12 for 3 m; in the
   chimney (r = 0.35: its ten feasible 1 m plans moved each limb 2-3 times) 8 for a 1 m climb, the
   authors' value, and 20 for 3 m, where their 8 would ask 0.75-1.5 m of every limb's move;
+- a task planned in segments (``search.segment_length``, ``core/composition.py``) is sized for one
+  segment;
 - a phase lasts a quarter period of the leg as a pendulum, ``(pi / 2) sqrt(l / g)`` (Talos 0.51 s, the
   handrail preset's 0.5 s), clamped into the scenario's duration bounds.
 """
@@ -21,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from .composition import segment_count, segment_goal
 from .params import MAX_FREE_PHASES, Scenario, TaskGoal
 from .robot import RobotModel
 
@@ -50,11 +53,12 @@ def derived_log_duration(robot: RobotModel, bounds: tuple[float, float]) -> floa
 
 
 def sized_for_task(scenario: Scenario, goal: TaskGoal, robot: RobotModel) -> Scenario:
-    """The scenario with its open search sizes (None) derived from the goal and the robot."""
+    """The scenario with its open search sizes (None) derived from the goal (one segment of it) and the robot."""
     s = scenario.search
     updates = {}
     if s.free_phases is None:
-        updates["free_phases"] = derived_free_phases(goal, robot, s.rise_per_swing)
+        one_segment = segment_goal(goal, segment_count(goal, s))
+        updates["free_phases"] = derived_free_phases(one_segment, robot, s.rise_per_swing)
     if s.initial_log_duration is None:
         updates["initial_log_duration"] = derived_log_duration(robot, s.log_duration_bounds)
     if not updates:

@@ -81,17 +81,17 @@ def airborne_time(schedule: Sequence[Phase], index: int, n_leading: int, n_free:
 def weight_bearing_codes_of_member(robot: RobotModel, environment: Environment, codes: np.ndarray,
                                    log_durations: np.ndarray, leading: Sequence[Phase], trailing: Sequence[Phase],
                                    displacement: np.ndarray, redraw: Callable[[int], int], keep_flight: bool = False,
-                                   max_redraws: int = MAX_REDRAWS) -> np.ndarray:
+                                   max_redraws: int = MAX_REDRAWS, start_q: np.ndarray | None = None) -> np.ndarray:
     """A search member's codes with each free phase whose stance cannot carry the weight (on the surfaces
     the TO assigns it, ``trajopt.assign_surfaces``, given the phases before it) drawn again with
     ``redraw(phase)``, up to ``max_redraws`` times a phase (then it is kept as drawn); with ``keep_flight`` a
     flight phase is kept unless the body would then be in the air longer than the robot can jump
-    (``RobotModel.max_flight_duration``)."""
+    (``RobotModel.max_flight_duration``); ``start_q``: the plan's own start (None: the reference posture)."""
     codes = np.array(codes, dtype=np.int64)
 
     def decoded() -> tuple[list[Phase], np.ndarray]:  # a phase's surfaces depend on the phases before it
         schedule = decode_member(codes, log_durations, robot.ee_names, leading, trailing)
-        return schedule, assign_surfaces(robot, environment, schedule, displacement)[0]
+        return schedule, assign_surfaces(robot, environment, schedule, displacement, start_q)[0]
 
     def holds(j: int) -> bool:
         index = len(leading) + j

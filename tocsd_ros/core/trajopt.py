@@ -387,18 +387,22 @@ def ensure_compiled(robot: RobotModel, environment: Environment, settings: TrajO
 
 
 def assign_surfaces(robot: RobotModel, environment: Environment, schedule: ContactSchedule,
-                    displacement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                    displacement: np.ndarray, start_q: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Surface index per (phase, end-effector) (-1 where free) and the contact point aimed at
-    (the reference point projected onto the surface; NaN where free), for the initial guess."""
+    (the reference point projected onto the surface; NaN where free), for the initial guess. The
+    reference points start where the end-effectors are at ``start_q`` (None: the reference posture)."""
     names = robot.ee_names
     total = sum(p.duration for p in schedule)
 
     def base_ref(time_s: float) -> np.ndarray:
         return displacement * min(time_s / total, 1.0)
 
-    ee_initial = robot.reference_ee_positions
+    if start_q is None:
+        ee_initial, roots_initial = robot.reference_ee_positions, robot.reference_limb_roots
+    else:
+        ee_initial = np.array([m.translation for m in robot.frame_placements(start_q)])
+        roots_initial = robot.limb_roots(start_q)
     anchors = [(0.0, ee_initial[i].copy()) for i in range(len(names))]
-    roots_initial = robot.reference_limb_roots
     reach = np.linalg.norm(ee_initial - roots_initial, axis=1)
     final_stance = [_final_stance_start(schedule, name) for name in names]
     assignment = -np.ones((len(schedule), len(names)), dtype=int)
@@ -503,6 +507,11 @@ def nearest_reachable(environment: Environment, allowed: list[int], point: np.nd
     return next((k for k in ranked if reachable(k)), ranked[0])
 
 
+def start_configuration(goal: TaskGoal) -> np.ndarray | None:
+    """The goal's own start configuration (None: the reference posture, placed by ``initial_configuration``)."""
+    return None if goal.start is None else np.asarray(goal.start.q, float)
+
+
 def initial_configuration(robot: RobotModel, environment: Environment, assignment: np.ndarray) -> np.ndarray:
     """Reference posture, moved so the first phase's contacts rest on their surfaces on average."""
     q0 = robot.reference_q.copy()
@@ -528,11 +537,12 @@ class CandidateNodes:
     node_surface: np.ndarray  # (K+1, E) surface index per node, -1 = free
     targets: np.ndarray  # (n_phases, E, 3) contact points aimed at by the initial guess
     q0: np.ndarray  # initial configuration
+    posture: np.ndarray  # (nj,) the joints' reference: posture cost and full-posture goal
     displacement: np.ndarray  # goal displacement of the base
     home: np.ndarray  # (K+1, B, 3) body home points (reference posture along the base line)
     home_mid: np.ndarray  # (K, B, 3) the same at interval midpoints
     initial_points: np.ndarray  # (P, 3) contact points at q0
-    final_points: np.ndarray  # (P, 3) the same at q0 moved by the goal displacement
+    final_points: np.ndarray  # (P, 3) the same at the full-posture goal's configuration
     owner: np.ndarray  # (P,) end-effector of each contact point
 
     def per_point(self, mask: np.ndarray) -> np.ndarray:
@@ -593,8 +603,9 @@ def candidate_nodes(robot: RobotModel, environment: Environment, goal: TaskGoal,
     dt, times, node_phase, _ = _node_grid(schedule, counts)
     interval_phase = node_phase[:-1]
     displacement = np.asarray(goal.base_displacement, float)
-    assignment, targets = assign_surfaces(robot, environment, schedule, displacement)
-    q0 = initial_configuration(robot, environment, assignment)
+    start_q = start_configuration(goal)
+    assignment, targets = assign_surfaces(robot, environment, schedule, displacement, start_q)
+    q0 = initial_configuration(robot, environment, assignment) if start_q is None else start_q
     interval_surface = assignment[interval_phase]
     node_surface = np.vstack([interval_surface, interval_surface[-1:]])
     node_surface[1:] = np.where(node_surface[1:] >= 0, node_surface[1:], interval_surface)
@@ -604,27 +615,34 @@ def candidate_nodes(robot: RobotModel, environment: Environment, goal: TaskGoal,
     home_mid = bodies0[None] + (0.5 * (fraction[:-1] + fraction[1:]))[:, None, None] * displacement
     q_final = q0.copy()
     q_final[0:3] += displacement
+    q_final[7:] = robot.reference_q[7:]
     n_points = len(robot.contact_points)
-    return CandidateNodes(times, dt, interval_phase, interval_surface, node_surface, targets, q0, displacement, home, home_mid,
+    return CandidateNodes(times, dt, interval_phase, interval_surface, node_surface, targets, q0,
+                          robot.reference_q[7:].copy(), displacement, home, home_mid,
                           bodies0[:n_points], robot.body_positions(q_final)[:n_points], robot.point_owner)
 
 
 def variable_bounds(robot: RobotModel, goal: TaskGoal, layout: Layout, base_par: BaseParameterization,
                     nodes: CandidateNodes) -> tuple[np.ndarray, np.ndarray]:
-    """Limits, the fixed initial state, the goal posture, zero end velocity, zero force off stance."""
+    """Limits, the fixed initial state, the goal posture, zero end velocity, zero force off stance; a
+    goal's own start fixes the first node's acceleration and forces too (``StartState``)."""
     lbx, ubx = np.full(layout.n_x, -INF), np.full(layout.n_x, INF)
     q0 = nodes.q0
     lbx[layout.base[0]] = ubx[layout.base[0]] = base_par.variables(nodes.initial_rotation, q0[0:3])
     lbx[layout.joints], ubx[layout.joints] = robot.q_lower[7:], robot.q_upper[7:]
     lbx[layout.joints[0]] = ubx[layout.joints[0]] = q0[7:]
     if goal.constrain_full_posture:
-        lbx[layout.joints[-1]] = ubx[layout.joints[-1]] = q0[7:]
+        lbx[layout.joints[-1]] = ubx[layout.joints[-1]] = nodes.posture
     v_lim = robot.v_limit[6:]
     lbx[layout.velocity[:, 6:]], ubx[layout.velocity[:, 6:]] = -v_lim, v_lim
     lbx[layout.velocity[0]] = ubx[layout.velocity[0]] = 0.0
     lbx[layout.velocity[-1]] = ubx[layout.velocity[-1]] = 0.0
     zero_force = ~nodes.per_point(nodes.force_free)
     lbx[layout.force[zero_force]] = ubx[layout.force[zero_force]] = 0.0
+    if goal.start is not None:
+        lbx[layout.acceleration[0]] = ubx[layout.acceleration[0]] = goal.start.a
+        forces = np.reshape(goal.start.forces, layout.force[0].shape) / (robot.mass * robot.gravity)
+        lbx[layout.force[0]] = ubx[layout.force[0]] = forces
     return lbx, ubx
 
 
@@ -664,6 +682,8 @@ def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoa
 
     equal(rows["integration"])
     equal(rows["base_wrench"])
+    if goal.start is not None:  # node 0 fixed whole: its rows are constant, held by the plan it continues
+        lbg[rows["base_wrench"][0]], ubg[rows["base_wrench"][0]] = -INF, INF
     mid_force = rows["base_wrench_mid"][:, MID_FORCE_SQUARED_ROW]
     mid_moment = np.delete(rows["base_wrench_mid"], MID_FORCE_SQUARED_ROW, axis=1)
     force_band = midpoint_wrench_band if midpoint_force_bands is None else midpoint_force_bands
@@ -788,7 +808,7 @@ def parameters(environment: Environment, settings: TrajOptSettings, layout: Layo
     p[layout.p_surface] = np.vstack([surface_rows, padding])
     goal_position = nodes.q0[0:3] + nodes.displacement
     p[layout.p_goal] = np.concatenate([goal_position, nodes.initial_rotation.ravel(order="F")])
-    p[layout.p_reference_joints] = nodes.q0[7:]
+    p[layout.p_reference_joints] = nodes.posture
     p[layout.p_weights] = [settings.weight_acceleration, settings.weight_force, settings.weight_posture,
                            settings.weight_base_velocity, settings.weight_control_rate,
                            settings.weight_stance_velocity]
@@ -818,6 +838,7 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
         if goal.constrain_full_posture:
             q_final = nodes.q0.copy()
             q_final[0:3] += nodes.displacement
+            q_final[7:] = nodes.posture
         base_line = nodes.q0[0:3] + np.outer(nodes.times / nodes.times[-1], nodes.displacement)
         configurations = kinematic_guess(robot, nodes.q0, base_line, node_targets(environment, nodes), q_final)
         args["x0"] = np.clip(initial_guess(environment, layout, base_par, robot, configurations, nodes), lbx, ubx)
