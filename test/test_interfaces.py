@@ -75,12 +75,13 @@ def test_message_fields():
         'population_size': 'uint32', 'elites': 'uint32', 'max_iterations': 'uint32',
         'free_phases': 'uint32', 'max_solver_iterations': 'uint32', 'workers': 'uint32',
         'use_seed': 'boolean', 'seed': 'uint64', 'time_limit': 'double', 'objective': 'string',
-        'phase_duration': 'double', 'weight_bearing_phases': 'string'}
+        'phase_duration': 'double', 'weight_bearing_phases': 'string', 'segment_length': 'double'}
     assert PlanProgress.get_fields_and_field_types() == {
         'plan_id': 'string', 'iteration': 'uint32', 'evaluated': 'uint32',
         'best_violations': 'int32', 'best_fitness': 'double', 'feasible_found': 'boolean',
         'elapsed': 'double', 'best_contact_sequence': 'sequence<tocsd_msgs/ContactPhase>',
-        'objective': 'string', 'best_objective': 'double', 'stage': 'string'}
+        'objective': 'string', 'best_objective': 'double', 'stage': 'string', 'segment': 'uint32',
+        'segments': 'uint32'}
 
 
 def test_service_and_action_definitions():

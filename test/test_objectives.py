@@ -376,7 +376,9 @@ def test_progress_message_carries_the_objective_value() -> None:
     assert (msg.objective, msg.best_objective, msg.feasible_found) == ("min_time", 4.2, True)
     progress.best_objective = None  # nothing feasible yet
     assert progress_msg(progress).best_objective == -1.0
-    assert msg.stage == "searching"
+    assert (msg.stage, msg.segment, msg.segments) == ("searching", 1, 1)
+    progress.segment, progress.segments = 2, 3  # a task planned in segments (core/composition.py)
+    assert (progress_msg(progress).segment, progress_msg(progress).segments) == (2, 3)
     progress.stage = "compiling"
     assert progress_msg(progress).stage == "compiling"
 
@@ -391,10 +393,19 @@ def test_custom_requests_derive_free_phases_and_duration_from_the_task() -> None
     assert convert(surfaces, goal=(2.0, 0, 0), free_phases=6).scenario.search.free_phases == 6  # given: kept
     handrails = convert(preset="handrails", goal=(2.0, 0, 0)).scenario.search
     assert (handrails.free_phases, handrails.initial_log_duration) == (10, -0.625)  # presets keep theirs
-    # the chimney preset leaves its size open: a swing of each limb climbs 0.35 leg lengths there
-    for dz, phases in ((1.0, 8), (1.5, 12), (3.0, 20)):
+    # the chimney preset leaves its size open: a swing of each limb climbs 0.35 leg lengths there, and a
+    # climb is planned in segments of at most 1 m (0.75 m each for 1.5 m), each search sized for one
+    for dz, phases in ((0.5, 6), (1.0, 8), (1.5, 8), (3.0, 8)):
         chimney = convert(preset="chimney", goal=(0, 0, dz)).scenario.search
         assert (chimney.free_phases, chimney.initial_log_duration) == (phases, -1.1), dz
+    one_search = convert(preset="chimney", goal=(0, 0, 3.0), segment_length=-1.0).scenario.search
+    assert (one_search.segment_length, one_search.free_phases) == (0.0, 20)
+    halves = convert(preset="chimney", goal=(0, 0, 3.0), segment_length=1.5).scenario.search
+    assert (halves.segment_length, halves.free_phases) == (1.5, 12)  # 1.5 m: 5 swings of each limb
+    with pytest.raises(PlanningError) as info:
+        convert(preset="chimney", goal=(0, 0, 3.0), segment_length=25.0)
+    assert info.value.message == ("options.segment_length = 25.0 m; allowed up to 20.0 m, 0 (the scenario's) or "
+                                  "< 0 (one search)")
     with pytest.raises(PlanningError) as info:
         load_scenario("chimney", {"search": {"rise_per_swing": 0.0}})
     assert info.value.message == "rise_per_swing = 0.0; allowed (0, 2] leg lengths"

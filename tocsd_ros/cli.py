@@ -35,6 +35,9 @@ def _plan_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--iterations", type=int, default=None, help="CEM iterations (K)")
     p.add_argument("--free-phases", type=int, default=None)
     p.add_argument("--phase-duration", type=float, default=None, help="initial duration guess of a free phase (s)")
+    p.add_argument("--segment-length", type=float, default=None, help="longest base displacement one search plans "
+                   "(m): a longer task is planned in equal segments, each from the last one's end (0 = one search; "
+                   "default: the scenario's, chimney 1 m)")
     p.add_argument("--objective", default=None, help="feasibility (stop at the first feasible plan), min_time or "
                    "min_effort (run all CEM iterations, keep the best feasible plan)")
     p.add_argument("--solver-iterations", type=int, default=None, help="Ipopt budget per candidate")
@@ -50,7 +53,7 @@ def plan_overrides(args: argparse.Namespace, scenario_goal: tuple[float, float, 
         "seed": args.seed, "workers": args.workers, "executor": args.executor,
         "scheduler_address": args.scheduler, "population_size": args.population, "elites": args.elites,
         "max_iterations": args.iterations, "free_phases": args.free_phases, "time_limit": args.time_limit,
-        "objective": args.objective,
+        "objective": args.objective, "segment_length": args.segment_length,
         "initial_log_duration": None if args.phase_duration is None else log_from_duration(args.phase_duration),
     }.items() if v is not None}
     trajopt = {k: v for k, v in {"max_solver_iterations": args.solver_iterations,
@@ -66,6 +69,7 @@ def plan_overrides(args: argparse.Namespace, scenario_goal: tuple[float, float, 
 
 
 def run_plan(args: argparse.Namespace) -> int:
+    from tocsd_ros.core.composition import segment_count
     from tocsd_ros.core.environment import surfaces_file
     from tocsd_ros.core.params import load_scenario
     from tocsd_ros.core.planner import Planner, request_for_scenario
@@ -83,7 +87,8 @@ def run_plan(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     planner = Planner()
     try:
-        with ProgressDisplay(request.scenario.search, enabled=not args.quiet) as display:
+        segments = segment_count(request.goal, request.scenario.search)
+        with ProgressDisplay(request.scenario.search, enabled=not args.quiet, segments=segments) as display:
             result = planner.plan(request, on_progress=display.update)
     finally:
         planner.close()
@@ -99,6 +104,9 @@ def run_plan(args: argparse.Namespace) -> int:
         figures = render_plan(result, request.environment, load_robot(request.scenario.robot), out)
         print(f"figures: {', '.join(p.name for p in figures)}")
     print(f"{result.code.name}: {result.message}")
+    for part in result.segments:
+        print(f"segment {part['segment']}: {part['code']}, {part['violations']} violations, {part['wall_time_s']:.1f} s, "
+              f"{part['evaluations']} evaluations, seed {part['seed']}")
     final = result.final_continuation
     if final and "failure" not in final:
         print(f"final continuation of the best candidate: {final['violations_before']} -> {final['violations_after']} "

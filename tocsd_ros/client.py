@@ -35,7 +35,7 @@ from .core.errors import ErrorCode, PlanningError
 
 NODE_NAME = "tocsd_planner"
 OPTION_NAMES = ("population_size", "elites", "max_iterations", "free_phases", "max_solver_iterations", "workers",
-                "seed", "time_limit", "objective", "phase_duration", "weight_bearing_phases")
+                "seed", "time_limit", "objective", "phase_duration", "weight_bearing_phases", "segment_length")
 SURFACE_KEYS = ("name", "origin", "normal", "axis_u", "half_length_u", "half_length_v", "friction", "thickness",
                 "allowed_end_effectors", "kind")
 TASK_KEYS = ("robot", "environment", "goal", "options")
@@ -131,7 +131,7 @@ def build_request(robot: str = "", preset: str = "", surfaces: Sequence[Mapping[
     options = dict(options or {})
     _check_keys(options, OPTION_NAMES, "options")
     for name, value in options.items():
-        if name in ("time_limit", "phase_duration"):
+        if name in ("time_limit", "phase_duration", "segment_length"):
             setattr(request.options, name, _number(value, f"options.{name}"))
         elif name in ("objective", "weight_bearing_phases"):
             if not isinstance(value, str):

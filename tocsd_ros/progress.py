@@ -32,16 +32,16 @@ def stage_text(progress: PlanProgress) -> str | None:
 class ProgressDisplay:
     """One bar over all candidate evaluations of a plan, plus a line per evaluated candidate."""
 
-    def __init__(self, search: SearchSettings, enabled: bool = True) -> None:
+    def __init__(self, search: SearchSettings, enabled: bool = True, segments: int = 1) -> None:
         self.enabled = enabled
         self.console = Console(stderr=True)
-        self.total = search.population_size * search.max_iterations
-        self.bar = Progress(TextColumn("[bold]CEM it {task.fields[iteration]}"), BarColumn(),
+        self.total = search.population_size * search.max_iterations * segments
+        self.bar = Progress(TextColumn("[bold]{task.fields[segment]}CEM it {task.fields[iteration]}"), BarColumn(),
                             TextColumn("{task.completed}/{task.total} candidates"),
                             TextColumn("best violations: {task.fields[best]}"),
                             TextColumn("{task.fields[objective]}"), TimeElapsedColumn(),
                             console=self.console, disable=not enabled)
-        self.task = self.bar.add_task("plan", total=self.total, iteration=0, best="-", objective="")
+        self.task = self.bar.add_task("plan", total=self.total, iteration=0, best="-", objective="", segment="")
 
     def __enter__(self) -> "ProgressDisplay":
         self.bar.__enter__()
@@ -57,8 +57,9 @@ class ProgressDisplay:
                 self.console.log(line)
             return
         best = progress.best_violations if progress.best_violations >= 0 else "-"
+        segment = f"segment {progress.segment}/{progress.segments} " if progress.segments > 1 else ""
         self.bar.update(self.task, completed=progress.evaluated, iteration=progress.iteration, best=best,
-                        objective=objective_text(progress))
+                        objective=objective_text(progress), segment=segment)
         c = progress.last_candidate
         if c is not None and self.enabled:
             outcome = f"{c.violations} violations" if c.violations is not None else f"failed ({c.failure})"

@@ -436,8 +436,11 @@ def _candidate_values(group: Group, key: str) -> list[float]:
 
 
 def best_candidate(summary: dict) -> dict | None:
-    """The scored candidate with the fewest violations (first found on ties), as the planner keeps it."""
-    scored = [c for c in summary.get("candidates", []) if c.get("violations") is not None]
+    """The scored candidate with the fewest violations (first found on ties), as the planner keeps it; of
+    a plan in segments, of the last segment planned (the one that failed, if one did)."""
+    candidates = summary.get("candidates", [])
+    last = max((c.get("segment", 1) for c in candidates), default=1)
+    scored = [c for c in candidates if c.get("violations") is not None and c.get("segment", 1) == last]
     return min(scored, key=lambda c: c["violations"]) if scored else None
 
 
@@ -550,6 +553,32 @@ def continuous_section(groups: Sequence[Group]) -> list[str]:
             "the next node, |linear base rows of RNEA| / (m g) over time. `checked`: feasible runs whose "
             f"summary carries these figures (older runs show –). Within limits: {limits}.", "",
             *continuous_table(groups), ""]
+
+
+def segments_section(groups: Sequence[Group]) -> list[str]:
+    """Sets planned in segments (``core/composition.py``): per segment, how many runs planned it, how many
+    found it feasible, and its median wall time."""
+    rows = []
+    for g in groups:
+        planned = [r for r in g.runs if r.get("segment_count", 1) > 1]
+        if not planned:
+            continue
+        cells = []
+        for index in range(1, max(r["segment_count"] for r in planned) + 1):
+            parts = [s for r in planned for s in r.get("segments", []) if s["segment"] == index]
+            feasible = sum(1 for s in parts if s["feasible"])
+            cells.append(f"{index}: {feasible}/{len(parts)}, {_fmt(_median([s['wall_time_s'] for s in parts]))} s"
+                         if parts else f"{index}: not reached")
+        rows.append(f"| {g.set_name} | {g.variant or '–'} | {len(planned)} | {planned[0]['segment_count']} | "
+                    f"{'; '.join(cells)} |")
+    if not rows:
+        return []
+    return ["## Plans in segments", "",
+            "A task longer than its scenario's `segment_length` is planned as equal segments, each a search from "
+            "the last one's end state (`core/composition.py`); the first infeasible segment ends the run. Per "
+            "segment: runs that found it feasible / runs that planned it, and its median wall time.", "",
+            "| set | variant | runs | segments | per segment: feasible / planned, wall time median |",
+            "|---|---|---|---|---|", *rows, ""]
 
 
 def paper_comparison(groups: Sequence[Group]) -> list[str]:
@@ -777,7 +806,7 @@ def write_report(summaries: Sequence[dict], docs: Path, source: str) -> Path:
              "Wall times are the planner's own (CEM-MD search, the polish where it ran, physics check; solver "
              "builds in the worker pool happen in the set's first runs).", "",
              "## Success rate and timing", "", *results_table(groups), "",
-             *continuous_section(groups),
+             *continuous_section(groups), *segments_section(groups),
              "## Against the paper", "",
              *(paper_comparison(groups) or ["No set with a paper target was run."]), "",
              *ablation_section(groups), *violated_groups_section(groups), *machine_section(summaries),

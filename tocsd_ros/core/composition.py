@@ -37,11 +37,13 @@ def segment_count(goal: TaskGoal, search: SearchSettings) -> int:
     return math.ceil(length / search.segment_length - 1e-9)
 
 
-def segment_goal(goal: TaskGoal, segments: int, start: StartState | None = None) -> TaskGoal:
+def segment_goal(goal: TaskGoal, segments: int, start: StartState | None = None, last: bool = True) -> TaskGoal:
     """One of ``segments`` equal parts of the goal, from ``start`` (None: the goal's own start). A full
-    posture is asked of every segment's end, where the next one starts."""
+    posture is asked of every segment's end when the goal asks it; a segment before the ``last`` hands off
+    (``TaskGoal.hand_off``): the next one starts from a state at rest, square to where the plan started."""
     displacement = tuple(float(x) / segments for x in goal.base_displacement)
-    return dataclasses.replace(goal, base_displacement=displacement, start=start if start else goal.start)
+    return dataclasses.replace(goal, base_displacement=displacement, start=start if start else goal.start,
+                               hand_off=goal.hand_off or not last)
 
 
 def segment_scenario(scenario: Scenario, index: int, seed: int, time_limit: float) -> Scenario:

@@ -24,12 +24,13 @@ IK_ITERATIONS_PER_NODE = 10  # warm-started from the previous node
 
 
 def solve_ik(robot: RobotModel, q_init: np.ndarray, base_target: np.ndarray, base_rotation: np.ndarray,
-             targets: dict[int, np.ndarray], iterations: int = IK_ITERATIONS_PER_NODE) -> np.ndarray:
-    """Configuration with end-effector ``i`` near ``targets[i]`` and the base near its targets."""
+             targets: dict[int, np.ndarray], posture: np.ndarray, iterations: int = IK_ITERATIONS_PER_NODE
+             ) -> np.ndarray:
+    """Configuration with end-effector ``i`` near ``targets[i]``, the base near its targets and the joints
+    near ``posture``."""
     model, data = robot.model, robot.model.createData()
     frame_ids = [model.getFrameId(f) for f in robot.contact_frames]
     nv, q = model.nv, q_init.copy()
-    posture = robot.reference_q[7:]
     for _ in range(iterations):
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
@@ -62,14 +63,17 @@ def kinematic_guess(robot: RobotModel, q0: np.ndarray, base_line: np.ndarray, no
 
     ``base_line`` (K+1, 3) is the base position reference per node, ``node_targets`` (K+1, E, 3) the
     point each end-effector should be at (NaN: no target), ``q_final`` an imposed final configuration
-    (full-posture goals) or None.
+    (full-posture goals) or None. The joints keep near ``q0``'s (the reference posture, or the posture a
+    segment of a longer plan starts in: pulled to the reference instead, a 0.4 s hold between the chimney
+    walls from a segment's end still had 258 violated rows after 56 iterations; from this guess it was
+    feasible after 16).
     """
     rotation = pin.Quaternion(q0[3:7]).toRotationMatrix()
     configurations = np.zeros((len(base_line), robot.model.nq))
     configurations[0] = q = q0
     for k in range(1, len(base_line)):
         wanted = {i: t for i, t in enumerate(node_targets[k]) if np.all(np.isfinite(t))}
-        configurations[k] = q = solve_ik(robot, q, base_line[k], rotation, wanted)
+        configurations[k] = q = solve_ik(robot, q, base_line[k], rotation, wanted, q0[7:])
     if q_final is not None:
         configurations[-1] = q_final
     return configurations

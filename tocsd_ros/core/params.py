@@ -42,10 +42,12 @@ class TaskGoal:
     """Base displacement in the world frame from the start pose; full posture = final joints equal to the
     reference posture's and final orientation equal to the initial one (else only the base position is
     prescribed). Zero final velocity always. ``start`` None: the reference posture placed on the first
-    phase's surfaces."""
+    phase's surfaces. ``hand_off``: another plan starts where this one ends (a segment before the last,
+    ``core/composition.py``): it ends at rest, its last acceleration zero too, in its initial orientation."""
     base_displacement: tuple[float, float, float] = (0.0, 0.0, 0.0)
     constrain_full_posture: bool = False
     start: StartState | None = None
+    hand_off: bool = False
 
 
 @dataclass(frozen=True)

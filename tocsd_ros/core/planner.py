@@ -180,7 +180,9 @@ class PlanResult:
     # s of planning_time spent compiling derivatives this machine had not compiled yet (once per machine
     # and formulation): not counted against the search's time limit
     compile_time_s: float = 0.0
-    # a plan in segments: each one's own summary (``segment_summary``); empty for a plan of one search
+    # a plan in segments: how many the task was cut into, and each planned one's own summary
+    # (``segment_summary``; fewer than segment_count when one failed); empty for a plan of one search
+    segment_count: int = 1
     segments: list[dict] = field(default_factory=list)
 
     @property
@@ -212,7 +214,7 @@ class PlanResult:
                 "physics_check": self.physics.as_dict() if self.physics else None, "polish": self.polish,
                 "final_continuation": self.final_continuation,
                 "worker_peak_rss_mb": self.worker_peak_rss_mb, "compile_time_s": self.compile_time_s,
-                "segments": self.segments, "candidates": [c.__dict__ for c in self.candidates]}
+                "segment_count": self.segment_count, "segments": self.segments, "candidates": [c.__dict__ for c in self.candidates]}
 
 
 ProgressCallback = Callable[[Progress], None]
@@ -322,7 +324,8 @@ class Planner:
                 break
             start = start_after(parts[-1].trajectory) if parts else None
             part_request = PlanRequest(segment_scenario(request.scenario, index, seed, left), request.environment,
-                                       segment_goal(request.goal, segments, start), request.plan_id)
+                                       segment_goal(request.goal, segments, start, last=index == segments - 1),
+                                       request.plan_id)
 
             def report(progress: Progress, index: int = index, elapsed: float = elapsed, evaluated: int = evaluated
                        ) -> None:
@@ -727,5 +730,5 @@ def _joined_result(request: PlanRequest, parts: list[PlanResult], segments: int,
         physics=physics_check(robot, request.environment, trajectory) if trajectory is not None else None,
         seed=seed, scenario=request.scenario.name, objective=objective.name, objective_value=value,
         objective_history=[(planning_time, sum(p.evaluations for p in parts), value)] if complete and value is not None else [],
-        compile_time_s=sum(p.compile_time_s for p in parts),
+        compile_time_s=sum(p.compile_time_s for p in parts), segment_count=segments,
         segments=[p.segment_summary(i + 1) for i, p in enumerate(parts)])

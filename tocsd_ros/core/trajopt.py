@@ -624,8 +624,9 @@ def candidate_nodes(robot: RobotModel, environment: Environment, goal: TaskGoal,
 
 def variable_bounds(robot: RobotModel, goal: TaskGoal, layout: Layout, base_par: BaseParameterization,
                     nodes: CandidateNodes) -> tuple[np.ndarray, np.ndarray]:
-    """Limits, the fixed initial state, the goal posture, zero end velocity, zero force off stance; a
-    goal's own start fixes the first node's acceleration and forces too (``StartState``)."""
+    """Limits, the fixed initial state, the goal posture, zero end velocity (and acceleration, for a hand-off),
+    zero force off stance; a goal's own start fixes the first node's acceleration and forces too
+    (``StartState``)."""
     lbx, ubx = np.full(layout.n_x, -INF), np.full(layout.n_x, INF)
     q0 = nodes.q0
     lbx[layout.base[0]] = ubx[layout.base[0]] = base_par.variables(nodes.initial_rotation, q0[0:3])
@@ -639,6 +640,8 @@ def variable_bounds(robot: RobotModel, goal: TaskGoal, layout: Layout, base_par:
     lbx[layout.velocity[-1]] = ubx[layout.velocity[-1]] = 0.0
     zero_force = ~nodes.per_point(nodes.force_free)
     lbx[layout.force[zero_force]] = ubx[layout.force[zero_force]] = 0.0
+    if goal.hand_off:  # at rest: what the next plan starts from holds still
+        lbx[layout.acceleration[-1]] = ubx[layout.acceleration[-1]] = 0.0
     if goal.start is not None:
         lbx[layout.acceleration[0]] = ubx[layout.acceleration[0]] = goal.start.a
         forces = np.reshape(goal.start.forces, layout.force[0].shape) / (robot.mass * robot.gravity)
@@ -730,8 +733,9 @@ def constraint_bounds(robot: RobotModel, environment: Environment, goal: TaskGoa
     for row, margin in margin_rows(rows, clearance_margins).items():
         lbg[row] += margin  # an inactive row stays at -inf
     equal(rows["goal_position"])
-    if goal.constrain_full_posture:
+    if goal.constrain_full_posture or goal.hand_off:
         equal(rows["goal_rotation"])
+    if goal.constrain_full_posture:
         _drop_rows_implied_by_final_posture(environment, nodes, rows, lbg, ubg)
     return lbg, ubg
 

@@ -12,8 +12,9 @@ Request semantics (also in the README):
 * ``options``: a zero (or false) field = the node's default option (parameter), whose zero means the
   scenario's value. When ``elites`` is defaulted it is capped at the population size; an explicit
   ``elites`` above it is INVALID_REQUEST. ``objective`` "" = the scenario's; ``phase_duration`` 0 = the
-  scenario's initial duration guess; ``weight_bearing_phases`` "" = the scenario's. The custom scenario
-  derives the free phase count and that guess from the task when they are left 0 (``core/sizing.py``).
+  scenario's initial duration guess; ``weight_bearing_phases`` "" = the scenario's; ``segment_length``
+  0 = the scenario's, < 0 = one search (``core/composition.py``). The custom scenario derives the free
+  phase count and that guess from the task when they are left 0 (``core/sizing.py``), for one segment.
 """
 from __future__ import annotations
 
@@ -197,6 +198,12 @@ def _overrides(options: Mapping[str, Any], defaults: Mapping[str, Any], base: Se
             raise _invalid(f"options.phase_duration = {phase_duration} s; allowed {lo:.3g}..{hi:.3g} s (the "
                            "scenario's phase duration bounds) or 0 (the scenario's guess)")
         overrides["search"]["initial_log_duration"] = math.log(phase_duration)
+    segment_length = float(options["segment_length"])
+    if segment_length > MAX_DISPLACEMENT_M:
+        raise _invalid(f"options.segment_length = {segment_length} m; allowed up to {MAX_DISPLACEMENT_M} m, "
+                       "0 (the scenario's) or < 0 (one search)")
+    if segment_length:
+        overrides["search"]["segment_length"] = max(segment_length, 0.0)  # the scenario's 0: one search
     if not explicit_elites:
         population = overrides["search"].get("population_size") or base.population_size
         elites = overrides["search"].get("elites") or base.elites

@@ -193,7 +193,7 @@ def progress_dict(progress: Progress) -> dict:
             "feasible_found": bool(progress.feasible_found), "elapsed": float(progress.elapsed),
             "best_contact_sequence": contact_phase_dicts(progress.best_schedule), "objective": progress.objective,
             "best_objective": -1.0 if progress.best_objective is None else float(progress.best_objective),
-            "stage": progress.stage}
+            "stage": progress.stage, "segment": int(progress.segment), "segments": int(progress.segments)}
 
 
 def response_dict(result: PlanResult | None, code: ErrorCode, message: str, plan_id: str = "",

@@ -19,3 +19,7 @@ float64 best_objective
 # for Talos, not counted against the time limit), "searching" (evaluating candidates) or "continuing"
 # (the search ended without a feasible plan: its best candidate, a near miss, is optimised on).
 string stage
+# A task planned in segments (PlannerOptions.segment_length): the segment being planned, 1-based, of
+# `segments` (1 of 1 otherwise). iteration, best_* and best_contact_sequence are that segment's.
+uint32 segment
+uint32 segments

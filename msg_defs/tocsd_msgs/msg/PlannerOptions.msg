@@ -23,3 +23,7 @@ float64 phase_duration
 # cannot carry the weight, flights longer than the robot can jump), "all" (also every flight: a climb
 # between walls) or "off". "" = the scenario's.
 string weight_bearing_phases
+# Longest base displacement one search plans [m]: a longer task is planned as equal segments, each
+# searched from the last one's end state and joined into one plan. 0 = the scenario's (chimney: 1 m,
+# every other preset: one search); < 0 = always one search.
+float64 segment_length
