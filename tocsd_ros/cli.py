@@ -105,8 +105,8 @@ def run_plan(args: argparse.Namespace) -> int:
         print(f"figures: {', '.join(p.name for p in figures)}")
     print(f"{result.code.name}: {result.message}")
     for part in result.segments:
-        print(f"segment {part['segment']}: {part['code']}, {part['violations']} violations, {part['wall_time_s']:.1f} s, "
-              f"{part['evaluations']} evaluations, seed {part['seed']}")
+        print(f"segment {part['segment']}: {part['code']}, {part['violations']} violations, "
+              f"{part['wall_time_s']:.1f} s, {part['evaluations']} evaluations, seed {part['seed']}")
     final = result.final_continuation
     if final and "failure" not in final:
         print(f"final continuation of the best candidate: {final['violations_before']} -> {final['violations_after']} "

@@ -13,7 +13,7 @@ from its own iterate as the next population's member instead of a smaller retimi
 population: alone, once the search is over). A search that ends without a feasible plan optimises its
 best candidate on when that one is a near miss (the final continuation). The kept plan is then
 re-solved, warm-started from its own solution with a larger budget (kept only if it ranks at least as
-well), and re-checked with Pinocchio. A task longer than the scenario's ``segment_length`` is planned so
+well), and re-checked with Pinocchio. A task longer than the scenario's ``segment_length`` is planned
 in segments, each from the last one's end, and joined (``core/composition.py``).
 """
 from __future__ import annotations
@@ -214,7 +214,8 @@ class PlanResult:
                 "physics_check": self.physics.as_dict() if self.physics else None, "polish": self.polish,
                 "final_continuation": self.final_continuation,
                 "worker_peak_rss_mb": self.worker_peak_rss_mb, "compile_time_s": self.compile_time_s,
-                "segment_count": self.segment_count, "segments": self.segments, "candidates": [c.__dict__ for c in self.candidates]}
+                "segment_count": self.segment_count, "segments": self.segments,
+                "candidates": [c.__dict__ for c in self.candidates]}
 
 
 ProgressCallback = Callable[[Progress], None]
@@ -717,6 +718,7 @@ def _joined_result(request: PlanRequest, parts: list[PlanResult], segments: int,
     else:
         code, message = last.code, f"segment {len(parts)} of {segments}: {last.message}"
     violations = sum(p.violations for p in parts) if trajectories and all(p.violations >= 0 for p in parts) else -1
+    evaluations = sum(p.evaluations for p in parts)
     objective = make_objective(request.scenario.search)
     value = objective.value(violations, trajectory) if trajectory is not None and (
         complete or objective.stops_at_first_feasible) else None
@@ -724,11 +726,11 @@ def _joined_result(request: PlanRequest, parts: list[PlanResult], segments: int,
         plan_id=request.plan_id, code=code, message=message, feasible=complete, violations=violations,
         trajectory=trajectory, schedule=schedule_to_dicts(trajectory.schedule) if trajectory else [],
         planning_time=planning_time, cem_iterations=sum(p.cem_iterations for p in parts),
-        evaluations=sum(p.evaluations for p in parts),
+        evaluations=evaluations,
         best_violations_per_iteration=[v for p in parts for v in p.best_violations_per_iteration],
         candidates=[dataclasses.replace(c, segment=i + 1) for i, p in enumerate(parts) for c in p.candidates],
         physics=physics_check(robot, request.environment, trajectory) if trajectory is not None else None,
         seed=seed, scenario=request.scenario.name, objective=objective.name, objective_value=value,
-        objective_history=[(planning_time, sum(p.evaluations for p in parts), value)] if complete and value is not None else [],
+        objective_history=[(planning_time, evaluations, value)] if complete and value is not None else [],
         compile_time_s=sum(p.compile_time_s for p in parts), segment_count=segments,
         segments=[p.segment_summary(i + 1) for i, p in enumerate(parts)])
