@@ -246,8 +246,7 @@ def check_start_clearance(robot: RobotModel, environment: Environment, first_pha
     own start (None: the reference posture placed on the first phase's surfaces)."""
     start = (first_phase or Phase((), 1.0),)
     assignment, _ = assign_surfaces(robot, environment, start, np.zeros(3), start_q)
-    q0 = initial_configuration(robot, environment, assignment) if start_q is None else start_q
-    bodies = robot.body_positions(q0)
+    bodies = robot.body_positions(initial_configuration(robot, environment, assignment, start_q))
     touching = assignment[0][:, None] == np.arange(len(environment.surfaces))
     guarded = clearance_active(robot, environment, bodies, touching)  # the TO's own rule
     for k, srf in enumerate(environment.surfaces):

@@ -512,8 +512,12 @@ def start_configuration(goal: TaskGoal) -> np.ndarray | None:
     return None if goal.start is None else np.asarray(goal.start.q, float)
 
 
-def initial_configuration(robot: RobotModel, environment: Environment, assignment: np.ndarray) -> np.ndarray:
-    """Reference posture, moved so the first phase's contacts rest on their surfaces on average."""
+def initial_configuration(robot: RobotModel, environment: Environment, assignment: np.ndarray,
+                          start_q: np.ndarray | None = None) -> np.ndarray:
+    """``start_q`` when a plan has its own start, else the reference posture moved so the first phase's
+    contacts rest on their surfaces on average."""
+    if start_q is not None:
+        return start_q.copy()
     q0 = robot.reference_q.copy()
     placements = robot.frame_placements(q0)
     offsets = [environment.surfaces[s].normal * (environment.surfaces[s].local_coordinates(
@@ -537,7 +541,7 @@ class CandidateNodes:
     node_surface: np.ndarray  # (K+1, E) surface index per node, -1 = free
     targets: np.ndarray  # (n_phases, E, 3) contact points aimed at by the initial guess
     q0: np.ndarray  # initial configuration
-    posture: np.ndarray  # (nj,) the joints' reference: posture cost and full-posture goal
+    q_final: np.ndarray  # the full-posture goal's configuration: q0's base moved by the goal, reference joints
     displacement: np.ndarray  # goal displacement of the base
     home: np.ndarray  # (K+1, B, 3) body home points (reference posture along the base line)
     home_mid: np.ndarray  # (K, B, 3) the same at interval midpoints
@@ -583,6 +587,11 @@ class CandidateNodes:
         return free
 
     @property
+    def posture(self) -> np.ndarray:
+        """(nj,) the joints' reference: posture cost and full-posture goal."""
+        return self.q_final[7:]
+
+    @property
     def initial_rotation(self) -> np.ndarray:
         return pin.Quaternion(self.q0[3:7]).toRotationMatrix()
 
@@ -605,7 +614,7 @@ def candidate_nodes(robot: RobotModel, environment: Environment, goal: TaskGoal,
     displacement = np.asarray(goal.base_displacement, float)
     start_q = start_configuration(goal)
     assignment, targets = assign_surfaces(robot, environment, schedule, displacement, start_q)
-    q0 = initial_configuration(robot, environment, assignment) if start_q is None else start_q
+    q0 = initial_configuration(robot, environment, assignment, start_q)
     interval_surface = assignment[interval_phase]
     node_surface = np.vstack([interval_surface, interval_surface[-1:]])
     node_surface[1:] = np.where(node_surface[1:] >= 0, node_surface[1:], interval_surface)
@@ -617,8 +626,8 @@ def candidate_nodes(robot: RobotModel, environment: Environment, goal: TaskGoal,
     q_final[0:3] += displacement
     q_final[7:] = robot.reference_q[7:]
     n_points = len(robot.contact_points)
-    return CandidateNodes(times, dt, interval_phase, interval_surface, node_surface, targets, q0,
-                          robot.reference_q[7:].copy(), displacement, home, home_mid,
+    return CandidateNodes(times, dt, interval_phase, interval_surface, node_surface, targets, q0, q_final,
+                          displacement, home, home_mid,
                           bodies0[:n_points], robot.body_positions(q_final)[:n_points], robot.point_owner)
 
 
@@ -839,10 +848,7 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
             args.update(lam_x0=warm_start["lam_x"], lam_g0=warm_start["lam_g"])
     else:
         q_final = None
-        if goal.constrain_full_posture:
-            q_final = nodes.q0.copy()
-            q_final[0:3] += nodes.displacement
-            q_final[7:] = nodes.posture
+        q_final = nodes.q_final if goal.constrain_full_posture else None
         base_line = nodes.q0[0:3] + np.outer(nodes.times / nodes.times[-1], nodes.displacement)
         configurations = kinematic_guess(robot, nodes.q0, base_line, node_targets(environment, nodes), q_final)
         args["x0"] = np.clip(initial_guess(environment, layout, base_par, robot, configurations, nodes), lbx, ubx)

@@ -30,8 +30,8 @@ import numpy as np
 from ..core.environment import Environment, known_presets, make_environment, make_surface
 from ..core.errors import ErrorCode, PlanningError
 from ..core.objectives import validate_objective
-from ..core.params import (Scenario, SearchSettings, TaskGoal, known_scenarios, load_scenario, scenario_for,
-                           validate_goal, validate_weight_bearing_phases)
+from ..core.params import (MAX_GOAL_DISTANCE, Scenario, SearchSettings, TaskGoal, known_scenarios, load_scenario,
+                           scenario_for, validate_goal, validate_weight_bearing_phases)
 from ..core.planner import PlanRequest, PlanResult, Progress
 from ..core.result import Trajectory
 from ..core.robot import default_robot, load_robot, robot_description
@@ -39,7 +39,6 @@ from ..core.sizing import sized_for_task
 from . import messages
 
 MAX_WORKERS = 256
-MAX_DISPLACEMENT_M = 20.0
 # PlannerOptions field -> (scenario section, key); `workers`/`seed`/`time_limit` are handled apart.
 OPTION_FIELDS = {"population_size": ("search", "population_size"), "elites": ("search", "elites"),
                  "max_iterations": ("search", "max_iterations"), "free_phases": ("search", "free_phases"),
@@ -160,7 +159,7 @@ def _goal(goal: Mapping[str, Any], default: TaskGoal) -> TaskGoal:
     if displacement == (0.0, 0.0, 0.0) and not goal["constrain_full_posture"]:
         return default  # an entirely default goal means "the scenario's goal"
     result = TaskGoal(displacement, bool(goal["constrain_full_posture"]))
-    validate_goal(result, MAX_DISPLACEMENT_M)
+    validate_goal(result, MAX_GOAL_DISTANCE)
     return result
 
 
@@ -199,8 +198,8 @@ def _overrides(options: Mapping[str, Any], defaults: Mapping[str, Any], base: Se
                            "scenario's phase duration bounds) or 0 (the scenario's guess)")
         overrides["search"]["initial_log_duration"] = math.log(phase_duration)
     segment_length = float(options["segment_length"])
-    if segment_length > MAX_DISPLACEMENT_M:
-        raise _invalid(f"options.segment_length = {segment_length} m; allowed up to {MAX_DISPLACEMENT_M} m, "
+    if segment_length > MAX_GOAL_DISTANCE:
+        raise _invalid(f"options.segment_length = {segment_length} m; allowed up to {MAX_GOAL_DISTANCE} m, "
                        "0 (the scenario's) or < 0 (one search)")
     if segment_length:
         overrides["search"]["segment_length"] = max(segment_length, 0.0)  # the scenario's 0: one search
