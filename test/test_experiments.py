@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from tocsd_ros.bench.experiments import bench_experiments, bench_report, experiment_sets, select_variants
+from tocsd_ros.bench.experiments import (bench_experiments, bench_report, experiment_sets, select_variants,
+                                         violations_by_iteration)
 
 FIXTURE = Path(__file__).parent / "data" / "results_fixture"
 MIN_PNG_BYTES = 10_000  # a rendered figure, not an empty canvas
@@ -85,6 +86,15 @@ def test_report_from_results_and_from_committed_runs(tmp_path: Path) -> None:
 
 def test_report_without_summaries(tmp_path: Path) -> None:
     assert bench_report([str(tmp_path), "--docs", str(tmp_path / "docs")]) == 1
+
+
+def test_a_plan_in_segments_is_judged_by_its_last_segments_search() -> None:
+    """The joined plan's history is every segment's in turn: the per-iteration figures read the last one's
+    (segment 1 feasible at its first iteration, segment 2 still 224 rows short after five)."""
+    summary = {"best_violations_per_iteration": [0, 1376, 1376, 1302, 1302, 224],
+               "segments": [{"cem_iterations": 1}, {"cem_iterations": 5}]}
+    assert violations_by_iteration(summary, 5) == [1376, 1376, 1302, 1302, 224]
+    assert violations_by_iteration({"best_violations_per_iteration": [9, 0]}, 3) == [9, 0, 0]
 
 
 def test_ablation_elites_from_population() -> None:

@@ -204,7 +204,8 @@ def test_candidate_time_limit_follows_this_machines_iteration_time() -> None:
                                           ("candidate_stall_factor", 0.5), ("continuation_iterations", -1),
                                           ("near_miss_violations", -1), ("progress_check_iteration", -1),
                                           ("progress_window", 0), ("progress_window", 31), ("progress_ratio", 0.0),
-                                          ("progress_ratio", 1.5)])
+                                          ("progress_ratio", 1.5), ("max_hessian_perturbation", 0.5),
+                                          ("max_hessian_perturbation", 1e21)])
 def test_invalid_trajopt_settings_are_refused_with_what_is_allowed(field: str, value: float) -> None:
     from tocsd_ros.core.errors import ErrorCode, PlanningError
     from tocsd_ros.core.params import validate_trajopt

@@ -444,10 +444,18 @@ def best_candidate(summary: dict) -> dict | None:
     return min(scored, key=lambda c: c["violations"]) if scored else None
 
 
+def search_history(summary: dict) -> list:
+    """Best violations per CEM iteration of the run's search; of a plan in segments, of the last segment
+    planned, as ``best_candidate`` (the plan joins its segments' histories, ``segments`` says how long each is)."""
+    history = summary.get("best_violations_per_iteration", [])
+    segments = summary.get("segments") or []
+    return history[sum(s["cem_iterations"] for s in segments[:-1]):]
+
+
 def violations_by_iteration(summary: dict, iterations: int) -> list[float]:
-    """Best violations after the k-th CEM iteration, k = 1..iterations; a run that stopped early keeps its
-    last value (0 once feasible); -1 (nothing scored yet) is NaN."""
-    history = [math.nan if v is None or v < 0 else float(v) for v in summary.get("best_violations_per_iteration", [])]
+    """Best violations after the k-th CEM iteration, k = 1..iterations (``search_history``); a run that
+    stopped early keeps its last value (0 once feasible); -1 (nothing scored yet) is NaN."""
+    history = [math.nan if v is None or v < 0 else float(v) for v in search_history(summary)]
     if not history:
         return [math.nan] * iterations
     history = history[:iterations]
@@ -459,7 +467,7 @@ def _search(summary: dict) -> dict:
 
 
 def _max_iterations(groups: Sequence[Group]) -> int:
-    found = [_search(r).get("max_iterations") or len(r.get("best_violations_per_iteration", []))
+    found = [_search(r).get("max_iterations") or len(search_history(r))
              for g in groups for r in g.runs]
     return max([k for k in found if k] or [5])
 

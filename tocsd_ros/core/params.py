@@ -162,6 +162,14 @@ class TrajOptSettings:
     linear_solver: str = "mumps"
     mu_strategy: str = "adaptive"  # Ipopt barrier update: "adaptive" or "monotone"
     mu_init: float = 0.1
+    # Largest multiple of the identity Ipopt adds to the Hessian to correct the KKT matrix's inertia; an
+    # iterate that needs more goes to the restoration phase (Ipopt's default 1e20 never does). Measured on the
+    # chimney's 3 m climb: a second-segment candidate's corrections rose to 10^9.9, each a MUMPS factorisation
+    # with many delayed pivots, and its worker grew from 411 to 911 MB (Ipopt doubled MUMPS's workspace) and
+    # spent 200 s on 66 iterations, ending 1 288 rows short; capped at 1e8, the same candidate stays at 424
+    # MB and ends as short after 58 iterations in 37 s, and recorded candidates that never need as much
+    # solve exactly as before (docs/results/README.md, "Worker memory").
+    max_hessian_perturbation: float = 1e8
     compile_derivatives: bool = True  # gcc -O1 once per machine (cached); interpreted otherwise
     # Rows a candidate leaves without a finite bound (contact rows of limbs not in contact, clearance
     # pairs that cannot meet) are not given to Ipopt (trajopt.CandidateSolver); false: all rows, unbounded.
@@ -291,6 +299,9 @@ def validate_trajopt(t: TrajOptSettings) -> None:
                             f"mu_strategy = {t.mu_strategy!r}; allowed ['adaptive', 'monotone']")
     if not 0 < _finite(t.mu_init, "mu_init") <= 1e3:
         raise PlanningError(ErrorCode.INVALID_REQUEST, f"mu_init = {t.mu_init}; allowed (0, 1000]")
+    if not 1.0 <= _finite(t.max_hessian_perturbation, "max_hessian_perturbation") <= 1e20:
+        raise PlanningError(ErrorCode.INVALID_REQUEST, f"max_hessian_perturbation = {t.max_hessian_perturbation}; "
+                            "allowed [1, 1e20] (Ipopt's default 1e20: no cap)")
     for name in ("polish_time_limit_s", "candidate_time_limit_s"):
         if _finite(getattr(t, name), name) <= 0:
             raise PlanningError(ErrorCode.INVALID_REQUEST, f"{name} must be > 0 s")

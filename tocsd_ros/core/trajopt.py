@@ -262,7 +262,8 @@ def solver_options(settings: TrajOptSettings) -> dict:
     return {"print_level": int(os.environ.get("TOCSD_IPOPT_PRINT", "0")), "sb": "yes",
             "linear_solver": settings.linear_solver, "hessian_approximation": "exact", "max_iter": HARD_MAX_ITER,
             "tol": 1e-6, "constr_viol_tol": 1e-7,
-            "mu_strategy": settings.mu_strategy, "mu_init": settings.mu_init}
+            "mu_strategy": settings.mu_strategy, "mu_init": settings.mu_init,
+            "max_hessian_perturbation": settings.max_hessian_perturbation}
 
 
 # A continuation starts from an iterate of the same problem and its multipliers. Ipopt's defaults re-estimate
