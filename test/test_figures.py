@@ -107,6 +107,24 @@ def test_every_figure_is_a_non_trivial_png(rendered):
         assert grey.std() > MIN_PIXEL_STD, (name, grey.std())
 
 
+def test_a_plan_in_segments_draws_its_searches_one_after_the_other(fixture, tmp_path):
+    import dataclasses
+
+    from PIL import Image
+
+    from tocsd_ros.io.figures import plot_cem, segment_iteration_offsets
+
+    plan = _fake_plan(fixture[0])
+    second = [dataclasses.replace(c, segment=2) for c in plan.candidates]
+    composed = dataclasses.replace(plan, candidates=plan.candidates + second, best_violations_per_iteration=[3, 0, 5, 1],
+                                   segment_count=2, segments=[{"segment": 1, "cem_iterations": 2},
+                                                              {"segment": 2, "cem_iterations": 2}])
+    assert segment_iteration_offsets(composed) == {1: 0, 2: 2}
+    assert segment_iteration_offsets(plan) == {1: 0}
+    with Image.open(plot_cem(composed, tmp_path / "cem.png")) as image:
+        assert np.asarray(image.convert("L"), float).std() > MIN_PIXEL_STD
+
+
 def test_snapshots_show_a_robot(rendered):
     """Dark robot links cover a real part of the snapshot strip (not just surfaces and axes)."""
     from PIL import Image

@@ -110,6 +110,14 @@ def test_serialisation_carries_new_fields_and_reads_old_documents(plan):
     doc = json.loads(ser.result_to_json(dataclasses.replace(result, physics=physics, trajectory=traj)))
     back = ser.plan_result_from_dict(doc)
     assert back.physics == physics and back.trajectory.control_interpolation == "first_order_hold"
+    # a plan in segments and its objective come back whole
+    parts = [{"segment": 1, "cem_iterations": 1, "polish": None, "final_continuation": None},
+             {"segment": 2, "cem_iterations": 5, "polish": {"peak_rss_mb": 612.0}, "final_continuation": None}]
+    composed = dataclasses.replace(result, segment_count=3, segments=parts, objective="min_time",
+                                   objective_value=4.2, objective_history=[(10.0, 8, 4.2)])
+    again = ser.result_from_json(ser.result_to_json(composed))
+    assert (again.segment_count, again.segments, again.objective, again.objective_value,
+            again.objective_history, again.worker_peak_rss_mb) == (3, parts, "min_time", 4.2, [(10.0, 8, 4.2)], 612.0)
     # A document written before those fields existed (and with the old phase shape) still loads.
     for key in [k for k in doc["physics"] if k.startswith("ct_")]:
         del doc["physics"][key]

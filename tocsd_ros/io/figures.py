@@ -209,11 +209,30 @@ def plot_torques(trajectory: Trajectory, robot: RobotModel, path: Path) -> Path:
     return _finish(fig, path)
 
 
+def segment_iteration_offsets(plan: "PlanResult") -> dict[int, int]:
+    """CEM iterations before each segment of a plan in segments (segment number -> offset), so its searches
+    are drawn one after the other on one axis, as ``best_violations_per_iteration`` joins them."""
+    offsets, total = {1: 0}, 0
+    for part in plan.segments:
+        offsets[part["segment"]] = total
+        total += part["cem_iterations"]
+    return offsets
+
+
 def plot_cem(plan: "PlanResult", path: Path) -> Path:
     fig, (ax_b, ax_c) = plt.subplots(1, 2, figsize=(11, 4))
     best = np.array([v if v >= 0 else np.nan for v in plan.best_violations_per_iteration], float)
-    ax_b.plot(np.arange(1, len(best) + 1), best, marker="o")
-    ax_b.set_xlabel("CEM iteration")
+    offsets = segment_iteration_offsets(plan)
+    bounds = sorted(offsets.values()) + [len(best)]
+    for start, end in zip(bounds, bounds[1:]):  # each search its own line
+        ax_b.plot(np.arange(start + 1, end + 1), best[start:end], marker="o", color="C0")
+    for segment, offset in offsets.items():
+        if segment > 1:
+            for ax in (ax_b, ax_c):
+                ax.axvline(offset + 0.5, color="grey", linestyle="--", linewidth=0.8)
+            ax_b.annotate(f"segment {segment}", (offset + 0.55, 0.97), xycoords=("data", "axes fraction"),
+                          fontsize=8, va="top", color="grey")
+    ax_b.set_xlabel("CEM iteration" + (" (the segments' searches in turn)" if len(offsets) > 1 else ""))
     ax_b.set_ylabel("best violations so far [count]")
     ax_b.set_title("Best candidate per iteration")
     ax_b.xaxis.get_major_locator().set_params(integer=True)
@@ -221,7 +240,7 @@ def plot_cem(plan: "PlanResult", path: Path) -> Path:
     ax_b.grid(alpha=0.3)
     records = plan.candidates
     width = max((c.index for c in records), default=0) + 1
-    x = np.array([c.iteration + 0.6 * ((c.index + 0.5) / width - 0.5) for c in records])
+    x = np.array([offsets.get(c.segment, 0) + c.iteration + 0.6 * ((c.index + 0.5) / width - 0.5) for c in records])
     scored = np.array([c.violations is not None for c in records], bool)
     v = np.array([c.violations if c.violations is not None else -1 for c in records], float)
     top = max(float(v.max()) if len(v) else 0.0, 1.0) + 1.0

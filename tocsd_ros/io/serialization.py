@@ -168,7 +168,10 @@ def plan_result_from_dict(doc: Mapping[str, Any]) -> PlanResult:
         candidates=[_dataclass_from_dict(CandidateRecord, c) for c in s["candidates"]],
         physics=physics_from_dict(doc.get("physics")), seed=s["seed"], scenario=s["scenario"],
         polish=s.get("polish"), final_continuation=s.get("final_continuation"),
-        compile_time_s=s.get("compile_time_s", 0.0))
+        objective=s.get("objective", "feasibility"), objective_value=s.get("objective_value"),
+        objective_history=[tuple(h) for h in s.get("objective_history", [])],
+        compile_time_s=s.get("compile_time_s", 0.0), segment_count=s.get("segment_count", 1),
+        segments=s.get("segments", []))
 
 
 def result_to_json(result: PlanResult, extra: Mapping[str, Any] | None = None) -> str:
