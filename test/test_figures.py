@@ -112,15 +112,16 @@ def test_a_plan_in_segments_draws_its_searches_one_after_the_other(fixture, tmp_
 
     from PIL import Image
 
-    from tocsd_ros.io.figures import plot_cem, segment_iteration_offsets
+    from tocsd_ros.core.composition import iteration_offsets
+    from tocsd_ros.io.figures import plot_cem
 
     plan = _fake_plan(fixture[0])
     second = [dataclasses.replace(c, segment=2) for c in plan.candidates]
     composed = dataclasses.replace(plan, candidates=plan.candidates + second, best_violations_per_iteration=[3, 0, 5, 1],
                                    segment_count=2, segments=[{"segment": 1, "cem_iterations": 2},
                                                               {"segment": 2, "cem_iterations": 2}])
-    assert segment_iteration_offsets(composed) == {1: 0, 2: 2}
-    assert segment_iteration_offsets(plan) == {1: 0}
+    assert iteration_offsets(composed.segments) == {1: 0, 2: 2}
+    assert iteration_offsets(plan.segments) == {1: 0}
     with Image.open(plot_cem(composed, tmp_path / "cem.png")) as image:
         assert np.asarray(image.convert("L"), float).std() > MIN_PIXEL_STD
 

@@ -447,9 +447,9 @@ def best_candidate(summary: dict) -> dict | None:
 def search_history(summary: dict) -> list:
     """Best violations per CEM iteration of the run's search; of a plan in segments, of the last segment
     planned, as ``best_candidate`` (the plan joins its segments' histories, ``segments`` says how long each is)."""
-    history = summary.get("best_violations_per_iteration", [])
-    segments = summary.get("segments") or []
-    return history[sum(s["cem_iterations"] for s in segments[:-1]):]
+    from ..core.composition import iteration_offsets
+    offsets = iteration_offsets(summary.get("segments") or [])
+    return summary.get("best_violations_per_iteration", [])[offsets[max(offsets)]:]
 
 
 def violations_by_iteration(summary: dict, iterations: int) -> list[float]:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -63,6 +64,16 @@ def start_after(trajectory: Trajectory) -> StartState:
         raise PlanningError(ErrorCode.INTERNAL_ERROR, "a segment must end at rest for the next one to start there")
     return StartState(tuple(map(float, trajectory.q[-1])), tuple(map(float, trajectory.a[-1])),
                       tuple(map(float, np.ravel(trajectory.forces[-1]))))
+
+
+def iteration_offsets(segments: Sequence[Mapping]) -> dict[int, int]:
+    """CEM iterations before each segment (segment number -> offset; a summary's ``segments``, in order): a
+    joined plan's ``best_violations_per_iteration`` holds its segments' histories in turn. {1: 0} for one search."""
+    offsets, total = {1: 0}, 0
+    for number, part in enumerate(segments, start=1):
+        offsets[number] = total
+        total += part["cem_iterations"]
+    return offsets
 
 
 def joined(trajectories: list[Trajectory]) -> Trajectory:

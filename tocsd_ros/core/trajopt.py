@@ -848,7 +848,6 @@ def setup_candidate(robot: RobotModel, environment: Environment, goal: TaskGoal,
         if warm_start.get("lam_x") is not None and warm_start.get("lam_g") is not None:
             args.update(lam_x0=warm_start["lam_x"], lam_g0=warm_start["lam_g"])
     else:
-        q_final = None
         q_final = nodes.q_final if goal.constrain_full_posture else None
         base_line = nodes.q0[0:3] + np.outer(nodes.times / nodes.times[-1], nodes.displacement)
         configurations = kinematic_guess(robot, nodes.q0, base_line, node_targets(environment, nodes), q_final)

@@ -21,6 +21,7 @@ import pinocchio as pin  # noqa: E402
 from matplotlib.collections import PolyCollection  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
+from ..core.composition import iteration_offsets  # noqa: E402
 from ..core.environment import Environment, Surface  # noqa: E402
 from ..core.result import Trajectory  # noqa: E402
 from ..core.transcription import friction_pyramid  # noqa: E402
@@ -209,20 +210,10 @@ def plot_torques(trajectory: Trajectory, robot: RobotModel, path: Path) -> Path:
     return _finish(fig, path)
 
 
-def segment_iteration_offsets(plan: "PlanResult") -> dict[int, int]:
-    """CEM iterations before each segment of a plan in segments (segment number -> offset), so its searches
-    are drawn one after the other on one axis, as ``best_violations_per_iteration`` joins them."""
-    offsets, total = {1: 0}, 0
-    for part in plan.segments:
-        offsets[part["segment"]] = total
-        total += part["cem_iterations"]
-    return offsets
-
-
 def plot_cem(plan: "PlanResult", path: Path) -> Path:
     fig, (ax_b, ax_c) = plt.subplots(1, 2, figsize=(11, 4))
     best = np.array([v if v >= 0 else np.nan for v in plan.best_violations_per_iteration], float)
-    offsets = segment_iteration_offsets(plan)
+    offsets = iteration_offsets(plan.segments)  # a plan in segments: its searches one after the other
     bounds = sorted(offsets.values()) + [len(best)]
     for start, end in zip(bounds, bounds[1:]):  # each search its own line
         ax_b.plot(np.arange(start + 1, end + 1), best[start:end], marker="o", color="C0")
